@@ -4,9 +4,12 @@ Scenes: a bright (M = 4) and a faint (M = 7) single star, a two-star field and a
 all at sigma_n = 6 with the default fixed noise. For each, the median time per sequence of every
 stage called directly (Eq. 4 masks, Eq. 5, Eq. 6-7, Eq. 8, the stack detector, the line
 detector, COM + LSF of the tracks, the PSF fit), of the whole pipeline (default and paper
-configurations) and of one plain pass over the cube (``frames.sum()``) measured in the same run,
-and the PSF-fit time per star. Goals printed beside: default pipeline <= 10 ms median and
-<= 10 x frames.sum(); PSF fit <= 10 ms per star.
+configurations) and of one plain pass over the cube (``frames.sum()``), these three taking
+turns in the same run, and the PSF-fit time per star. ``frames.sum()`` is also timed back to
+back ("repeated", the cube staying in cache). "COM + LSF" is measured from scratch; in the
+pipeline the stack detector's checks hand their Eq. 4 region and centres of mass on. Goals
+printed beside: default pipeline <= 10 ms median and <= 10 x frames.sum(); PSF fit <= 10 ms
+per star.
 
 Run: ``python benchmarks/bench_pipeline.py [--repeat N]``. One core, one BLAS thread.
 """
@@ -20,12 +23,14 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUME
     os.environ[_var] = "1"
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 
 import numpy as np  # noqa: E402
 
 from giirs import instrument  # noqa: E402
+from giirs.centroid import correct_com_phase  # noqa: E402
 from giirs.fit import PsfFitConfig, fit_track_psf  # noqa: E402
 from giirs.fusion import fuse  # noqa: E402
 from giirs.noise import exclusion_masks, remove_fixed_noise  # noqa: E402
@@ -34,6 +39,7 @@ from giirs.segment import segment, segmentation_thresholds  # noqa: E402
 from giirs.simulate import PixelStar, multi_star_scene  # noqa: E402
 from giirs.simulate.subsets import single_star_x0  # noqa: E402
 from giirs.trajectory import (  # noqa: E402
+    TRACK_MARGIN_PX,
     DetectionConfig,
     detect_lines,
     detect_stack,
@@ -80,6 +86,20 @@ def median_ms(fn: Callable[[], object], repeat: int) -> float:
     return 1e3 * float(np.median(times))
 
 
+def interleaved_ms(fns: dict[str, Callable[[], object]], repeat: int) -> dict[str, float]:
+    """Median wall time of each ``fn()``, milliseconds, the calls taking turns (after one
+    warm-up each), so that a slow spell of the machine weighs on all of them alike."""
+    for fn in fns.values():
+        fn()
+    times: dict[str, list[float]] = {name: [] for name in fns}
+    for _ in range(repeat):
+        for name, fn in fns.items():
+            t = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t)
+    return {name: 1e3 * float(np.median(v)) for name, v in times.items()}
+
+
 def bench_scene(seq, repeat: int) -> dict[str, float]:
     """Median milliseconds of every stage, the pipelines and frames.sum() on one sequence."""
     frames, times = seq.frames, seq.times
@@ -102,19 +122,24 @@ def bench_scene(seq, repeat: int) -> dict[str, float]:
     lsf_cfg = PipelineConfig(refine="lsf")
 
     def com_lsf():
-        return [measure_track(frames, times, c, n_s=n_s, noise_sigma=sigma, config=lsf_cfg)
-                for c in cands]
+        # From scratch: without the Eq. 4 region and centres the detector hands on.
+        return [measure_track(frames, times, dataclasses.replace(c, evidence=None), n_s=n_s,
+                              noise_sigma=sigma, config=lsf_cfg) for c in cands]
 
-    seeds = [(m, roi_for_track(*m.candidate.positions(times), frames.shape[1:], margin=5))
-             for m in com_lsf()]
+    # The PSF fit as the pipeline runs it: seeded by the line fit with the y phase corrected.
+    psf_config = PsfFitConfig(exposure=1.0 / seq.frame_rate)
+    seeds = [(dataclasses.replace(m.lsf, y0=float(correct_com_phase(m.lsf.y0, 0.3))), m.visible,
+              roi_for_track(*m.candidate.positions(times), frames.shape[1:],
+                            margin=TRACK_MARGIN_PX))
+             for m in com_lsf() if m.lsf is not None]
 
     def psf():
-        return [fit_track_psf(roi.cut(frames), times, m.lsf, origin=roi.origin,
-                              noise_sigma=sigma, config=PsfFitConfig(), frames_mask=m.visible,
-                              saturation=sat) for m, roi in seeds if m.lsf is not None]
+        return [fit_track_psf(roi.cut(frames), times, seed, origin=roi.origin,
+                              noise_sigma=sigma, config=psf_config, frames_mask=visible,
+                              saturation=sat) for seed, visible, roi in seeds]
 
     out = {
-        "frames.sum()": median_ms(lambda: frames.sum(), repeat),
+        "frames.sum(), repeated": median_ms(lambda: frames.sum(), repeat),
         "Eq. 4 masks": median_ms(lambda: exclusion_masks(frames, n_s), repeat),
         "Eq. 5": median_ms(lambda: remove_fixed_noise(frames, masks), repeat),
         "Eq. 6-7": median_ms(lambda: segment(denoised, segmentation_thresholds(denoised)),
@@ -126,10 +151,12 @@ def bench_scene(seq, repeat: int) -> dict[str, float]:
                                    repeat),
         "COM + LSF (ROI)": median_ms(com_lsf, repeat),
         "PSF fit": median_ms(psf, repeat) if seeds else float("nan"),
-        "pipeline (default)": median_ms(lambda: process(seq), repeat),
-        "pipeline (paper)": median_ms(lambda: process(seq, PipelineConfig.paper()), repeat),
     }
-    n_fit = sum(m.lsf is not None for m, _ in seeds)
+    out |= interleaved_ms({"frames.sum()": lambda: frames.sum(),
+                           "pipeline (default)": lambda: process(seq),
+                           "pipeline (paper)": lambda: process(seq, PipelineConfig.paper())},
+                          repeat)
+    n_fit = len(seeds)
     out["stars fitted"] = float(n_fit)
     out["PSF fit per star"] = out["PSF fit"] / n_fit if n_fit else float("nan")
     return out
@@ -137,7 +164,7 @@ def bench_scene(seq, repeat: int) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeat", type=int, default=15, help="timed calls per figure")
+    parser.add_argument("--repeat", type=int, default=21, help="timed calls per figure")
     args = parser.parse_args(argv)
     pinned = pin_one_core()
     results = {name: bench_scene(seq, args.repeat) for name, (seq, _) in scenes().items()}
@@ -150,18 +177,27 @@ def main(argv: list[str] | None = None) -> int:
         fmt = "{:22.0f}" if r == "stars fitted" else "{:22.2f}"
         print(r.ljust(width) + "".join(fmt.format(results[n][r]) for n in names))
     ratio = {n: results[n]["pipeline (default)"] / results[n]["frames.sum()"] for n in names}
+    warm = {n: results[n]["pipeline (default)"] / results[n]["frames.sum(), repeated"]
+            for n in names}
     ratio_p = {n: results[n]["pipeline (paper)"] / results[n]["frames.sum()"] for n in names}
     print("default / frames.sum()".ljust(width) + "".join(f"{ratio[n]:22.1f}" for n in names))
+    print("default / repeated sum".ljust(width) + "".join(f"{warm[n]:22.1f}" for n in names))
     print("paper / frames.sum()".ljust(width) + "".join(f"{ratio_p[n]:22.1f}" for n in names))
+    print()
+    print("frames.sum() takes turns with the pipelines, so each call finds the cube as the\n"
+          "previous one left the cache; 'repeated' sums the cube back to back (in cache).")
     worst = max(results[n]["pipeline (default)"] for n in names)
     worst_ratio = max(ratio.values())
+    worst_warm = max(warm.values())
     psf = [results[n]["PSF fit per star"] for n in names]
     psf = [v for v in psf if np.isfinite(v)]
     print()
     print(f"goal: default pipeline <= {GOAL_PIPELINE_MS:g} ms median: worst scene {worst:.2f} ms "
           f"-> {'met' if worst <= GOAL_PIPELINE_MS else 'NOT met'}")
     print(f"goal: default pipeline <= {GOAL_RATIO_SUM:g} x frames.sum(): worst {worst_ratio:.1f} x "
-          f"-> {'met' if worst_ratio <= GOAL_RATIO_SUM else 'NOT met'}")
+          f"-> {'met' if worst_ratio <= GOAL_RATIO_SUM else 'NOT met'} (against the repeated, "
+          f"in-cache sum: worst {worst_warm:.1f} x -> "
+          f"{'met' if worst_warm <= GOAL_RATIO_SUM else 'NOT met'})")
     if psf:
         print(f"goal: PSF fit <= {GOAL_PSF_MS:g} ms per star: worst {max(psf):.2f} ms -> "
               f"{'met' if max(psf) <= GOAL_PSF_MS else 'NOT met'}")

@@ -1,6 +1,7 @@
 """Cost of recording: bytes on disk and time added to ``giirs.pipeline.process`` per policy.
 
-Run: ``.venv/bin/python benchmarks/bench_recording.py [--n 8] [--reps 5] [--all-cores]``
+Run: ``.venv/bin/python benchmarks/bench_recording.py [--n 6] [--reps 5] [--core N | --all-cores]
+[--modes null,summary,full] [--quick]``
 
 Everything is measured in one process, interleaved (each repetition runs every mode on every
 sequence), pinned to one core by default, and reported as medians per sequence:
@@ -83,10 +84,21 @@ class MemSinkFailures:
         summary.end(result)
 
 
-def _modes(out: Path) -> dict[str, Callable[[], Any]]:
+def _modes(out: Path | Callable[[], Path]) -> dict[str, Callable[[], Any]]:
     import viz
     from giirs.recorder import MemoryRecorder, NullRecorder
 
+    if callable(out):  # a folder chosen per call (e.g. one per repetition)
+        return {
+            "null": NullRecorder,
+            "memory": MemoryRecorder,
+            "summary": lambda: viz.make_recorder("summary", out()),
+            "failures": lambda: viz.make_recorder("failures", out()),
+            "failures-memsink": lambda: MemSinkFailures(out()),
+            "failures-replay": lambda: viz.make_recorder("failures", out(),
+                                                         failures_mode="replay"),
+            "full": lambda: viz.make_recorder("full", out()),
+        }
     return {
         "null": NullRecorder,
         "memory": MemoryRecorder,
@@ -98,15 +110,25 @@ def _modes(out: Path) -> dict[str, Callable[[], Any]]:
     }
 
 
-def bench_policies(seqs: list[Any], reps: int, out: Path) -> dict[str, float]:
-    """Median seconds per sequence of ``process`` with each recorder."""
+def bench_policies(seqs: list[Any], reps: int, out: Path, only: list[str] | None = None,
+                   overwrite: bool = False) -> dict[str, float]:
+    """Median seconds per sequence of ``process`` with each recorder (``only``: a subset).
+
+    Each repetition writes into a new folder, as a run over new sequences does: replacing an
+    existing ``<seqid>.rrd`` costs ~8 ms more on ext4, whose rename over an existing file
+    writes the new file's ~9 MB out first (``auto_da_alloc``). ``overwrite`` measures that.
+    """
     from giirs.pipeline import process
 
-    modes = _modes(out)
+    folder = [out / "rep-warmup"]
+    modes = _modes(out if overwrite else (lambda: folder[0]))
+    if only:
+        modes = {m: modes[m] for m in only}
     times: dict[str, list[float]] = {m: [] for m in modes}
     for make in modes.values():  # warm-up: imports, Rerun's one-time setup, caches
         process(seqs[0], recorder=make())
-    for _ in range(reps):
+    for rep in range(reps):
+        folder[0] = out / f"rep-{rep}"
         for seq in seqs:
             for name, make in modes.items():
                 rec = make()
@@ -232,22 +254,37 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=6, help="sequences (default 6)")
     parser.add_argument("--reps", type=int, default=5, help="repetitions (default 5)")
+    parser.add_argument("--core", type=int, default=0,
+                        help="pin the process (and Rerun's threads) to this core (default 0)")
     parser.add_argument("--all-cores", action="store_true", help="do not pin to one core")
+    parser.add_argument("--modes", default="",
+                        help="comma-separated subset of the modes (null is always included)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="rewrite the same files every repetition (ext4 then flushes them)")
+    parser.add_argument("--quick", action="store_true",
+                        help="policy timings only (no failing/size/summarize sections)")
     args = parser.parse_args()
     if not args.all_cores and hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else "?"
+        os.sched_setaffinity(0, {args.core})  # threads started later inherit it
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else "?"
+    only = ["null", *[m for m in args.modes.split(",") if m and m != "null"]]
     seqs = _sequences(args.n)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
-        print(f"{args.n} sequences x {args.reps} repetitions, {cores} core(s)")
-        med = bench_policies(seqs, args.reps, out)
+        print(f"{args.n} sequences x {args.reps} repetitions, core(s) {cores}")
+        med = bench_policies(seqs, args.reps, out, only if len(only) > 1 else None,
+                             overwrite=args.overwrite)
+        print("files " + ("overwritten every repetition" if args.overwrite
+                          else "new every repetition (--overwrite: rewrite the same files)"))
         base = med["null"]
         print(f"\n{'mode':18s} {'median ms':>10s} {'added ms':>9s} {'x null':>7s}")
         for name, t in med.items():
             print(f"{name:18s} {1e3 * t:10.1f} {1e3 * (t - base):9.1f} {t / base:7.2f}")
-        print(f"  viz's own share of full: {1e3 * (med['full'] - med['memory']):.1f} ms "
-              "(full minus memory: the pipeline's intermediates excluded)")
+        if "full" in med and "memory" in med:
+            print(f"  viz's own share of full: {1e3 * (med['full'] - med['memory']):.1f} ms "
+                  "(full minus memory: the pipeline's intermediates excluded)")
+        if args.quick:
+            return
         bench_failing(seqs, args.reps, out)
         bench_size_and_exactness(seqs[0], out)
         print("\nraw cube logging:")

@@ -6,9 +6,12 @@ centre at (x = i, y = j).
 
 from __future__ import annotations
 
-import numpy as np
+import functools
 
-__all__ = ["center_of_mass", "track_com"]
+import numpy as np
+from scipy.special import ndtr
+
+__all__ = ["center_of_mass", "track_com", "com_phase_bias", "correct_com_phase"]
 
 
 def center_of_mass(
@@ -75,7 +78,8 @@ def track_com(
     """
     n, n_x, n_y = frames.shape
     pad = half + search
-    padded = np.pad(frames, ((0, 0), (pad, pad), (pad, pad)))
+    padded = np.zeros((n, n_x + 2 * pad, n_y + 2 * pad), dtype=frames.dtype)  # np.pad, faster
+    padded[:, pad : pad + n_x, pad : pad + n_y] = frames
     x_pred = np.asarray(x_pred, dtype=float)
     y_pred = np.asarray(y_pred, dtype=float)
     known = np.isfinite(x_pred) & np.isfinite(y_pred)
@@ -103,3 +107,64 @@ def track_com(
     y = (cj - pad + (region.sum(axis=1) @ h) / safe)
     flux = np.where(inside, flux, 0.0)
     return np.where(ok, x, np.nan), np.where(ok, y, np.nan), flux
+
+
+@functools.lru_cache(maxsize=16)
+def com_phase_bias(sigma: float, half: int = 1, samples: int = 2001
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """The centre of mass of a pixel-integrated Gaussian against its true sub-pixel phase.
+
+    A spot at phase d in [-0.5, 0.5] about a pixel centre puts the fractions
+    F_j = Phi((j + 1/2 - d) / sigma) - Phi((j - 1/2 - d) / sigma) into pixels j = -half..half,
+    and Eq. 12 measures sum j F_j / sum F_j: an S-shaped curve through 0 and +-0.5 (the
+    pixel-phase, or pixel-frequency, error of the centre of mass). For sigma = 0.3 px it is
+    0.196 px at d = 0.25.
+
+    Parameters
+    ----------
+    sigma : float
+        Gaussian standard deviation, pixels.
+    half : int
+        Half-size of the centre-of-mass window (1: the paper's 3 x 3).
+    samples : int
+        Points of the table.
+
+    Returns
+    -------
+    phase, measured : ndarray, shape (samples,)
+        True phases and the centres of mass they give, both increasing.
+    """
+    phase = np.linspace(-0.5, 0.5, samples)
+    j = np.arange(-half, half + 1)[None, :]
+    fractions = ndtr((j + 0.5 - phase[:, None]) / sigma) - ndtr((j - 0.5 - phase[:, None]) / sigma)
+    measured = (fractions * j).sum(axis=1) / fractions.sum(axis=1)
+    return phase, measured
+
+
+def correct_com_phase(position: np.ndarray | float, sigma: float, half: int = 1) -> np.ndarray:
+    """Undo the pixel-phase error of noise-free centres of mass (inverse of :func:`com_phase_bias`).
+
+    Exact for a noise-free, unsmeared pixel-integrated Gaussian; with noise, the clipped noise of
+    Eq. 5 pulls the centre of mass towards the pixel centre and the correction falls short
+    (on the simulator's tracks it leaves 0.001-0.02 px of the 0.04-0.06 px error of an
+    M 4-6 star's y at sigma_n 2-6). The PSF fit uses it for its seed along y, where the
+    track keeps one phase.
+
+    Parameters
+    ----------
+    position : float or ndarray
+        Measured centre(s) of mass along one axis, pixels.
+    sigma : float
+        PSF standard deviation, pixels.
+    half : int
+        Half-size of the window the centres were measured in.
+
+    Returns
+    -------
+    ndarray
+        Corrected positions, pixels.
+    """
+    position = np.asarray(position, dtype=float)
+    base = np.floor(position + 0.5)
+    phase, measured = com_phase_bias(float(sigma), int(half))
+    return base + np.interp(position - base, measured, phase)

@@ -15,10 +15,12 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from scipy.linalg.lapack import dposv
 from scipy.optimize import least_squares
 
 from giirs import instrument
 from giirs.psf import profile_and_derivative
+from giirs.robust import MAD_TO_SIGMA, mad_sigma, median, row_medians
 
 __all__ = ["LineFit", "fit_track_lsf", "PsfFitConfig", "PsfTrackFit", "fit_track_psf"]
 
@@ -56,9 +58,13 @@ class LineFit:
 
 
 def _line_lstsq(t: np.ndarray, v: np.ndarray) -> tuple[float, float]:
-    a = np.column_stack([np.ones_like(t), t])
-    (b, slope), *_ = np.linalg.lstsq(a, v, rcond=None)
-    return float(b), float(slope)
+    """Intercept and slope of the least-squares line v = b + slope t (normal equations in
+    closed form: a tenth of the cost of ``np.linalg.lstsq`` on a dozen points)."""
+    t_mean, v_mean = float(t.mean()), float(v.mean())
+    dt = t - t_mean
+    spread = float(dt @ dt)
+    slope = float(dt @ (v - v_mean)) / spread if spread > 0 else 0.0
+    return v_mean - slope * t_mean, slope
 
 
 def fit_track_lsf(
@@ -108,8 +114,8 @@ def fit_track_lsf(
         bx, ax = _line_lstsq(tt[inliers], x[inliers])
         by, ay = _line_lstsq(tt[inliers], y[inliers])
         rx, ry = x - (bx + ax * tt), y - (by + ay * tt)
-        sx = max(1.4826 * np.median(np.abs(rx[inliers])), min_clip_px / clip_sigma)
-        sy = max(1.4826 * np.median(np.abs(ry[inliers])), min_clip_px / clip_sigma)
+        sx = max(MAD_TO_SIGMA * median(np.abs(rx[inliers])), min_clip_px / clip_sigma)
+        sy = max(MAD_TO_SIGMA * median(np.abs(ry[inliers])), min_clip_px / clip_sigma)
         keep = np.isfinite(x) & np.isfinite(y)
         keep &= (np.abs(rx) <= clip_sigma * sx) & (np.abs(ry) <= clip_sigma * sy)
         if keep.sum() < 3 or np.array_equal(keep, inliers):
@@ -142,6 +148,10 @@ class PsfFitConfig:
         dropped and the fit repeated (cosmic ray on the spot, a neighbour crossing).
     max_nfev : int
         Cap on model evaluations of the optimiser.
+    step_tolerance : float
+        The Gauss-Newton iterations stop once every parameter's step is below this fraction
+        of its standard error (or below 1e-6 px, 1e-6 px/s): what is left of the error is then
+        a few per cent of that fraction, nothing against the noise.
     """
 
     sigma_psf: float = instrument.PSF_SIGMA_PX
@@ -150,6 +160,7 @@ class PsfFitConfig:
     fit_background: bool | str = "auto"
     outlier_chi2: float = 6.0
     max_nfev: int = 100
+    step_tolerance: float = 0.05
 
 
 @dataclasses.dataclass(frozen=True)
@@ -194,7 +205,7 @@ class PsfTrackFit:
     def flux(self) -> float:
         """Median per-frame spot energy, counts."""
         used = self.amplitudes[self.frames_used]
-        return float(np.median(used)) if used.size else float("nan")
+        return median(used) if used.size else float("nan")
 
 
 def fit_track_psf(
@@ -222,7 +233,8 @@ def fit_track_psf(
     B(p) is the temporal mean of I - model, so B drops out by fitting the temporally centred
     data I_i - mean_k I_k (the Eq. 1 residual) with the centred model; A and b then enter
     linearly and are solved exactly (variable projection), and the four trajectory parameters
-    are found by scipy.optimize.least_squares with Kaufman's Jacobian. Unlike a fit to Eq. 4/5
+    are found by Gauss-Newton iterations with Kaufman's Jacobian (``scipy.optimize.least_squares``
+    takes over if they do not converge). Unlike a fit to Eq. 4/5
     frames, this model is exact: the masks of Eq. 4 contain the star's energy from the frames
     beyond N^s, which would bias a plain PSF fit by a few thousandths of a pixel at high SNR.
 
@@ -282,30 +294,28 @@ def fit_track_psf(
     model = _TrackModel(region, pixels, r0, c0, times - init.t_ref, config, noise_sigma)
     p = np.array([init.x0, init.vx, init.y0, init.vy], dtype=float)
     nfev, success = 0, False
-    res = None
     for attempt in range(2):
         model.select(use)
-        # xtol 1e-7 stops at ~1e-5 px steps, far below any bound of interest here.
-        res = least_squares(model.residuals, p, jac=model.jacobian, method="lm",
-                            max_nfev=config.max_nfev, ftol=1e-6, xtol=1e-7,
-                            x_scale=np.array([0.1, 0.05, 0.1, 0.05]))
-        p, nfev, success = res.x, nfev + res.nfev, bool(res.success)
+        p, p_eval, jac, n_eval, success = _gauss_newton(model, p, config)
+        nfev += n_eval
         # Drop frames the model cannot explain (impulse hit, crossing neighbour) and refit once.
-        chi2 = model.frame_chi2(p)
-        med = np.median(chi2[use]) if use.any() else np.inf
+        chi2 = model.frame_chi2(p_eval)
+        med = median(chi2[use]) if use.any() else np.inf
         bad = use & (chi2 > config.outlier_chi2) & (chi2 > 4.0 * med)
         if attempt or not bad.any() or (use & ~bad).sum() < 6:
             break
         use = use & ~bad
-    amp_used, bkg_used = model.linear(model.profiles(p)[0])
+    r, _, _, _, _, u = model._residual_matrix(p_eval)
+    n_used = int(use.sum())
     amp = np.full(n, np.nan)
     bkg = np.full(n, np.nan)
-    amp[use], bkg[use] = amp_used, bkg_used
-    n_lin = (2 if config.fit_background else 1) * int(use.sum())
-    dof = max(res.fun.size - 4 - n_lin - int(pixels.sum()), 1)
-    scale = max(float(res.fun @ res.fun) / dof, 1.0)
+    amp[use] = u[:n_used]
+    bkg[use] = u[n_used:] if config.fit_background else 0.0
+    n_lin = (2 if config.fit_background else 1) * n_used
+    dof = max(n_used * model.k_used - 4 - n_lin - model.k_used, 1)
+    scale = max(float(np.einsum("ik,ik->", r, r)) / dof, 1.0)
     try:
-        cov = np.linalg.inv(res.jac.T @ res.jac) * scale
+        cov = np.linalg.inv(jac.T @ jac) * scale
     except np.linalg.LinAlgError:
         cov = np.full((4, 4), np.nan)
     x0, vx, y0, vy = (float(v) for v in p)
@@ -315,10 +325,12 @@ def fit_track_psf(
 def _solve(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """Solve the normal equations; a frame whose model vanishes (spot off the region) makes
     the Gram matrix singular, and then the minimum-norm least-squares solution is taken."""
-    try:
-        return np.linalg.solve(gram, rhs)
-    except np.linalg.LinAlgError:
-        return np.linalg.lstsq(gram, rhs, rcond=1e-10)[0]
+    # Cholesky (LAPACK dposv): the Gram matrix is symmetric positive definite unless singular,
+    # and the bare LAPACK call costs a third of np.linalg.solve on 24 x 24 (2.4 vs 7.8 us).
+    _, solution, info = dposv(gram, rhs)
+    if info == 0:
+        return solution
+    return np.linalg.lstsq(gram, rhs, rcond=1e-10)[0]
 
 
 def _background_varies(region: np.ndarray, pixels: np.ndarray, frames: np.ndarray,
@@ -328,30 +340,33 @@ def _background_varies(region: np.ndarray, pixels: np.ndarray, frames: np.ndarra
     The median over the region's pixels ignores the few star pixels; its noise is about
     1.25 sigma / sqrt(K).
     """
-    levels = np.median(region[frames][:, pixels], axis=1)
-    spread = 1.4826 * np.median(np.abs(levels - np.median(levels)))
+    values = region.reshape(region.shape[0], -1)[frames]
+    levels = row_medians(values if pixels.all() else values[:, pixels.ravel()])
+    spread = mad_sigma(levels)
     return bool(spread > 4.0 * 1.25 * noise_sigma / np.sqrt(max(int(pixels.sum()), 1)))
 
 
 class _TrackModel:
     """Centred data, model, variable-projection residuals and Jacobian of :func:`fit_track_psf`.
 
-    The region is flattened to K pixels; ``select`` fixes the frames in the fit and centres the
-    data over them. The linear parameters u = (A_1..A_n, b_1..b_n) of the n selected frames
-    solve G u = X^T D with G = X^T (I - J/n) X, X the per-frame design (P_i, 1) and J/n the
-    temporal mean.
+    The region is flattened to K pixels (left-out pixels carry zero weight); ``select`` fixes
+    the frames in the fit and centres the data over them. The linear parameters
+    u = (A_1..A_n[, b_1..b_n]) of the n selected frames solve G u = X^T D with
+    G = X^T (I - J/n) X, X the per-frame design (P_i[, 1]) and J/n the temporal mean. The
+    Gram matrix is built from its blocks (diagonal per frame minus the temporal-mean term),
+    never from the (2n x K) design, because this is the hot loop of the pipeline.
     """
 
     def __init__(self, region, pixels, r0, c0, tt, config: PsfFitConfig, noise):
-        self.all_pixels = bool(pixels.all())
-        self.raw = region.reshape(region.shape[0], -1)[:, pixels.ravel()]
-        rows = np.arange(r0, r0 + region.shape[1])
-        cols = np.arange(c0, c0 + region.shape[2])
-        self.pix_r = np.repeat(np.arange(rows.size), cols.size)[pixels.ravel()]
-        self.pix_c = np.tile(np.arange(cols.size), rows.size)[pixels.ravel()]
-        self.bounds_r = np.concatenate([rows - 0.5, [rows[-1] + 0.5]])[None, :]
-        self.bounds_c = np.concatenate([cols - 0.5, [cols[-1] + 0.5]])[None, :]
+        n, n_r, n_c = region.shape
+        self.weight = None if pixels.all() else pixels.ravel().astype(float)
+        self.k_used = int(pixels.sum())
+        raw = region.reshape(n, -1)
+        self.raw = raw if self.weight is None else raw * self.weight
+        self.bounds_r = np.arange(r0, r0 + n_r + 1) - 0.5
+        self.bounds_c = np.arange(c0, c0 + n_c + 1) - 0.5
         self.tt_all, self.config, self.noise = tt, config, noise
+        self.background = bool(config.fit_background)
         self._cache: tuple | None = None
 
     def select(self, frames: np.ndarray) -> None:
@@ -359,6 +374,7 @@ class _TrackModel:
         self.tt = self.tt_all[frames]
         data = self.raw[frames]
         self.data = data - data.mean(axis=0)
+        self._cache = None
 
     def profiles(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Model P (n, K) of the selected frames and its derivatives along x and y."""
@@ -368,33 +384,45 @@ class _TrackModel:
         yc = (y0 + vy * self.tt)[:, None]
         px, dpx = profile_and_derivative(xc, vx * self.config.exposure, self.bounds_r, sig)
         py, dpy = profile_and_derivative(yc, 0.0, self.bounds_c, sig)
-        if self.all_pixels:  # the usual case: outer products, no gathering
-            n = px.shape[0]
-            return ((px[:, :, None] * py[:, None, :]).reshape(n, -1),
-                    (dpx[:, :, None] * py[:, None, :]).reshape(n, -1),
-                    (px[:, :, None] * dpy[:, None, :]).reshape(n, -1))
-        r, c = self.pix_r, self.pix_c
-        return px[:, r] * py[:, c], dpx[:, r] * py[:, c], px[:, r] * dpy[:, c]
+        n = px.shape[0]
+        shape = (n, -1)
+        model = (px[:, :, None] * py[:, None, :]).reshape(shape)
+        dx = (dpx[:, :, None] * py[:, None, :]).reshape(shape)
+        dy = (px[:, :, None] * dpy[:, None, :]).reshape(shape)
+        if self.weight is not None:
+            model *= self.weight
+            dx *= self.weight
+            dy *= self.weight
+        return model, dx, dy
 
     def _gram(self, model: np.ndarray) -> np.ndarray:
-        n, k = model.shape
-        if self.config.fit_background:
-            cols = np.concatenate([model, np.ones((n, k))])  # (2n, K): P_i then 1
-            diag = np.zeros((2 * n, 2 * n))
-            idx = np.arange(n)
-            diag[idx, idx] = np.einsum("ik,ik->i", model, model)
-            diag[idx + n, idx + n] = k
-            diag[idx, idx + n] = diag[idx + n, idx] = model.sum(axis=1)
-            gram = diag - cols @ cols.T / n
-            # A common offset of all b_i is absorbed by B(p): pin it with sum(b) = 0.
-            gram[n:, n:] += 1.0 / n
+        n = model.shape[0]
+        sums = model.sum(axis=1)
+        if not self.background:
+            gram = model @ model.T
+            gram *= -1.0 / n
+            gram.flat[:: n + 1] += np.einsum("ik,ik->i", model, model)
             return gram
-        return np.diag(np.einsum("ik,ik->i", model, model)) - model @ model.T / n
+        k = float(self.k_used)
+        gram = np.empty((2 * n, 2 * n))
+        gram[:n, :n] = model @ model.T
+        gram[:n, n:] = sums[:, None]  # <P_i, 1>
+        gram[n:, :n] = sums[None, :]
+        gram[n:, n:] = k
+        gram *= -1.0 / n
+        idx = np.arange(n)
+        gram[idx, idx] += np.einsum("ik,ik->i", model, model)
+        gram[idx, idx + n] += sums
+        gram[idx + n, idx] += sums
+        gram[idx + n, idx + n] += k
+        # A common offset of all b_i is absorbed by B(p): pin it with sum(b) = 0.
+        gram[n:, n:] += 1.0 / n
+        return gram
 
     def _xt(self, model: np.ndarray, target: np.ndarray) -> np.ndarray:
         """X^T target for target of shape (..., n, K)."""
         a = np.einsum("ik,...ik->...i", model, target)
-        if not self.config.fit_background:
+        if not self.background:
             return a
         return np.concatenate([a, target.sum(axis=-1)], axis=-1)
 
@@ -402,25 +430,22 @@ class _TrackModel:
         """Centred X u for u of shape (..., 2n) or (..., n)."""
         n = model.shape[0]
         out = u[..., :n, None] * model
-        if self.config.fit_background:
-            out = out + u[..., n:, None]
-        return out - out.mean(axis=-2, keepdims=True)
-
-    def linear(self, model: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Energies A_i and background offsets b_i of the selected frames."""
-        u = _solve(self._gram(model), self._xt(model, self.data))
-        n = model.shape[0]
-        return u[:n], (u[n:] if self.config.fit_background else np.zeros(n))
+        if self.background:
+            ones = 1.0 if self.weight is None else self.weight
+            out += u[..., n:, None] * ones
+        out -= out.sum(axis=-2, keepdims=True) * (1.0 / n)
+        return out
 
     def _residual_matrix(self, p: np.ndarray) -> tuple[np.ndarray, ...]:
-        # least_squares asks for residuals and Jacobian at the same point: compute once.
-        key = (self.frames.tobytes(), p.tobytes())
+        # Residuals and Jacobian are asked for at the same point: compute the model once.
+        key = p.tobytes()
         if self._cache is not None and self._cache[0] == key:
             return self._cache[1]
         model, dx, dy = self.profiles(p)
         gram = self._gram(model)
         u = _solve(gram, self._xt(model, self.data))
-        r = (self.data - self._expand(model, u)) / self.noise
+        r = self.data - self._expand(model, u)
+        r *= 1.0 / self.noise
         out = (r, model, dx, dy, gram, u)
         self._cache = (key, out)
         return out
@@ -434,16 +459,77 @@ class _TrackModel:
         _, model, dx, dy, gram, u = self._residual_matrix(p)
         n = model.shape[0]
         amp = u[:n, None]
-        tt = self.tt[:, None]
-        g = np.stack([amp * dx, amp * tt * dx, amp * dy, amp * tt * dy])  # (4, n, K)
-        g -= g.mean(axis=1, keepdims=True)
-        w = _solve(gram, self._xt(model, g).T).T  # (4, 2n)
-        proj = g - self._expand(model, w)
-        return -proj.reshape(4, -1).T / self.noise
+        g = np.empty((4,) + dx.shape)
+        np.multiply(amp, dx, out=g[0])
+        np.multiply(self.tt[:, None], g[0], out=g[1])
+        np.multiply(amp, dy, out=g[2])
+        np.multiply(self.tt[:, None], g[2], out=g[3])
+        g -= g.sum(axis=1, keepdims=True) * (1.0 / n)
+        w = _solve(gram, self._xt(model, g).T).T  # (4, n[, 2n])
+        g -= self._expand(model, w)
+        g *= -1.0 / self.noise
+        return g.reshape(4, -1).T
 
     def frame_chi2(self, p: np.ndarray) -> np.ndarray:
         """Reduced chi-square of every frame (NaN for frames not selected)."""
         r = self._residual_matrix(p)[0]
         out = np.full(self.tt_all.shape, np.nan)
-        out[self.frames] = (r * r).mean(axis=1)
+        out[self.frames] = np.einsum("ik,ik->i", r, r) / max(self.k_used, 1)
         return out
+
+
+#: Parameter scales (x0, vx, y0, vy) of the optimiser: pixels and pixels per second.
+_PARAM_SCALE = np.array([0.1, 0.05, 0.1, 0.05])
+
+
+def _gauss_newton(model: _TrackModel, p: np.ndarray, config: PsfFitConfig
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, bool]:
+    """Minimise the variable-projection residuals over the four trajectory parameters.
+
+    Plain Gauss-Newton steps (halved while they raise the sum of squares) from a seed that is
+    already within a fraction of a pixel: 3-4 evaluations where ``least_squares`` needs about
+    nine, and its own set-up costs as much again, in the hot loop of the pipeline. The stopping
+    rule is statistical (``config.step_tolerance``); MINPACK's Levenberg-Marquardt
+    (``least_squares(method="lm")``) takes over when the steps fail, e.g. from a poor seed.
+
+    Returns
+    -------
+    p : ndarray, shape (4,)
+        The solution.
+    p_eval : ndarray, shape (4,)
+        The last point where the model was evaluated: p without its final step, which is a
+        small fraction of the standard errors. Amplitudes, chi-square and covariance are taken
+        there rather than paying one more evaluation.
+    jac : ndarray, shape (M, 4)
+        Jacobian at ``p_eval``.
+    nfev : int
+        Model evaluations.
+    success : bool
+    """
+    r = model.residuals(p)
+    ss = float(r @ r)
+    nfev = 1
+    while nfev < config.max_nfev:
+        jac = model.jacobian(p)
+        try:
+            inverse = np.linalg.inv(jac.T @ jac)
+        except np.linalg.LinAlgError:
+            break
+        step = -(inverse @ (jac.T @ r))
+        std = np.sqrt(np.abs(np.diag(inverse)))
+        if np.all(np.abs(step) <= np.maximum(config.step_tolerance * std, 1e-6)):
+            return p + step, p, jac, nfev, True
+        for _ in range(6):
+            trial = p + step
+            r_new = model.residuals(trial)
+            nfev += 1
+            ss_new = float(r_new @ r_new)
+            if ss_new <= ss * (1.0 + 1e-12):
+                break
+            step *= 0.5
+        else:
+            break  # no descent along the Gauss-Newton direction
+        p, r, ss = trial, r_new, ss_new
+    res = least_squares(model.residuals, p, jac=model.jacobian, method="lm",
+                        max_nfev=config.max_nfev, ftol=1e-6, xtol=1e-7, x_scale=_PARAM_SCALE)
+    return res.x, res.x, res.jac, nfev + int(res.nfev), bool(res.success)

@@ -23,13 +23,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import time
 from typing import Any
 
 import numpy as np
 
 from giirs import instrument
-from giirs.centroid import track_com
+from giirs.centroid import correct_com_phase, track_com
 from giirs.fit import LineFit, PsfFitConfig, fit_track_lsf, fit_track_psf
 from giirs.fusion import fuse
 from giirs.noise import exclusion_masks, global_mask, remove_fixed_noise
@@ -38,6 +39,7 @@ from giirs.result import FramePosition, SequenceResult, StarResult, TrajectoryFi
 from giirs.segment import segment, segmentation_thresholds
 from giirs.sequence import Sequence
 from giirs.trajectory import (
+    TRACK_MARGIN_PX,
     DetectionConfig,
     TrackCandidate,
     detect_lines,
@@ -155,14 +157,21 @@ def measure_track(
     """Centres of mass (Eq. 12), line fit (Eq. 13-14) and, if configured, the PSF fit of a track.
 
     When the full denoised cubes are not given, the Eq. 4 denoising is done on the track's
-    region of interest only (the same per-pixel arithmetic, on fewer pixels).
+    region of interest only (the same per-pixel arithmetic, on fewer pixels), or taken with
+    the centres of mass from the stack detector's checks (``candidate.evidence``).
     ``neighbours_y`` are the y of other tracks close by: the PSF fit keeps to the columns
     before the midpoint towards each.
     """
     shape = frames.shape[1:]
     x_pred, y_pred = candidate.positions(times)
-    roi = roi_for_track(x_pred, y_pred, shape, margin=5)
-    if unclipped is None:
+    roi = roi_for_track(x_pred, y_pred, shape, margin=TRACK_MARGIN_PX)
+    evidence = candidate.evidence
+    if (evidence is None or unclipped is not None or config.noise_mask != "eq4"
+            or evidence.roi != roi):
+        evidence = None
+    if evidence is not None:
+        diff = evidence.unclipped
+    elif unclipped is None:
         raw = roi.cut(frames)
         if config.noise_mask == "eq4":
             masks = exclusion_masks(raw, n_s)
@@ -171,10 +180,13 @@ def measure_track(
         diff = remove_fixed_noise(raw, masks, clip=False)
     else:
         diff = roi.cut(unclipped)
-    clipped = np.maximum(diff, 0.0) if denoised is None else roi.cut(denoised)
     visible = (x_pred >= -0.5) & (x_pred < shape[0] - 0.5)
-    xc, yc, flux = track_com(clipped, x_pred - roi.r0, y_pred - roi.c0)
-    xc, yc = xc + roi.r0, yc + roi.c0
+    if evidence is not None and denoised is None:
+        xc, yc, flux = evidence.com
+    else:
+        clipped = np.maximum(diff, 0.0) if denoised is None else roi.cut(denoised)
+        xc, yc, flux = track_com(clipped, x_pred - roi.r0, y_pred - roi.c0)
+    xc, yc = xc + roi.r0, yc + roi.c0  # new arrays: the evidence stays untouched
     xc[~visible] = np.nan
     yc[~visible] = np.nan
     if segmented is not None:
@@ -191,10 +203,13 @@ def measure_track(
     else:
         detected = visible.copy()
     lsf: LineFit | None
-    try:
-        lsf = fit_track_lsf(times, xc, yc)
-    except ValueError:
-        lsf = None
+    if evidence is not None and denoised is None and evidence.line is not None and visible.all():
+        lsf = evidence.line  # the detector fitted these very centres already
+    else:
+        try:
+            lsf = fit_track_lsf(times, xc, yc)
+        except ValueError:
+            lsf = None
     psf = None
     method = "lsf"
     if lsf is None:
@@ -202,7 +217,11 @@ def measure_track(
                        candidate.t_ref, np.zeros(len(times), bool), np.full(len(times), np.nan),
                        np.full(len(times), np.nan), float("nan"))
     else:
-        seed = lsf
+        # Along y the track keeps one sub-pixel phase, so the line fit of the centres of mass
+        # carries their pixel-phase error (up to ~0.1 px); seeding the PSF fit without it
+        # saves it about one Gauss-Newton iteration.
+        seed = dataclasses.replace(lsf, y0=float(correct_com_phase(lsf.y0,
+                                                                   config.psf.sigma_psf)))
     if config.refine == "psf":
         y_c = candidate.y_ref
         below = [0.5 * (y_c + y) for y in neighbours_y if y < y_c]
@@ -244,12 +263,14 @@ def _star_result(m: StarMeasurement, times: np.ndarray) -> StarResult:
     rx, ry = m.x_com - m.x, m.y_com - m.y
     ok = np.isfinite(rx) & np.isfinite(ry)
     rms = float(np.sqrt(np.mean(rx[ok] ** 2 + ry[ok] ** 2))) if ok.any() else float("nan")
+    # Python floats first: per-element numpy scalar conversions cost more than the record.
+    t_l, x_l, y_l = np.asarray(times, float).tolist(), m.x.tolist(), m.y.tolist()
+    xc_l, yc_l = m.x_com.tolist(), m.y_com.tolist()
     frames = tuple(
-        FramePosition(i=int(k), t=float(times[k]), x=float(m.x[k]), y=float(m.y[k]),
-                      x_com=None if not np.isfinite(m.x_com[k]) else float(m.x_com[k]),
-                      y_com=None if not np.isfinite(m.y_com[k]) else float(m.y_com[k]))
-        for k in range(len(times))
-        if m.visible[k] and m.detected[k]
+        FramePosition(i=k, t=t_l[k], x=x_l[k], y=y_l[k],
+                      x_com=xc_l[k] if math.isfinite(xc_l[k]) else None,
+                      y_com=yc_l[k] if math.isfinite(yc_l[k]) else None)
+        for k in np.flatnonzero(m.visible & m.detected).tolist()
     )
     extra: dict[str, Any] = {
         "method": m.method,

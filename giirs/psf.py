@@ -109,20 +109,21 @@ def profile_and_derivative(
     -------
     fractions, derivative : ndarray, shape (n, k)
     """
-    smear = float(np.max(np.abs(smear))) if np.ndim(smear) else abs(float(smear))
+    smear = abs(smear) if isinstance(smear, float) else float(np.max(np.abs(smear)))
     if smear <= 1e-6:
         z = (boundaries - center) / sigma
         cdf = ndtr(z)
         pdf = _INV_SQRT_2PI * np.exp(-0.5 * z * z)
-        return np.diff(cdf, axis=-1), -np.diff(pdf, axis=-1) / sigma
+        # differences of neighbouring boundaries by slicing (np.diff costs more on tiny arrays)
+        return cdf[..., 1:] - cdf[..., :-1], (pdf[..., :-1] - pdf[..., 1:]) / sigma
     za = (boundaries - (center - 0.5 * smear)) / sigma
     zb = za - smear / sigma
-    z = np.stack([za, zb])
-    cdf = ndtr(z)
-    g = z * cdf + _INV_SQRT_2PI * np.exp(-0.5 * z * z)
-    h = g[0] - g[1]  # G((b_j - a)/s) - G((b_j - stop)/s) at each boundary
-    k = cdf[0] - cdf[1]
-    return (sigma / smear) * np.diff(h, axis=-1), -np.diff(k, axis=-1) / smear
+    cdf_a, cdf_b = ndtr(za), ndtr(zb)
+    # G((b_j - a)/s) - G((b_j - stop)/s) at each boundary, G(z) = z Phi(z) + phi(z)
+    h = za * cdf_a - zb * cdf_b + _INV_SQRT_2PI * (np.exp(-0.5 * za * za) - np.exp(-0.5 * zb * zb))
+    k = cdf_a - cdf_b
+    return ((sigma / smear) * (h[..., 1:] - h[..., :-1]),
+            (k[..., :-1] - k[..., 1:]) / smear)
 
 
 def spot_profiles(

@@ -24,15 +24,17 @@ import numpy as np
 from scipy import ndimage
 
 from giirs.centroid import track_com
-from giirs.fit import fit_track_lsf
+from giirs.fit import LineFit, fit_track_lsf
 from giirs.fusion import comoving_stack
 from giirs.noise import exclusion_counts, exclusion_masks, remove_fixed_noise
+from giirs.robust import mad_sigma, median, row_medians
 
 __all__ = [
     "background_varies",
     "DetectionConfig",
     "TrackCandidate",
     "RegionOfInterest",
+    "TrackEvidence",
     "roi_for_track",
     "estimate_pixel_noise",
     "detect_stack",
@@ -139,6 +141,9 @@ class TrackCandidate:
         ``"stack"`` or ``"line"``.
     saturated : bool
         Saturated pixels lie on the track.
+    evidence : TrackEvidence or None
+        What the stack detector's checks computed for an accepted track, so that the
+        measurement does not compute it again (not part of comparisons or the repr).
     """
 
     x0: float
@@ -160,6 +165,7 @@ class TrackCandidate:
     reason: str = ""
     detector: str = "stack"
     saturated: bool = False
+    evidence: TrackEvidence | None = dataclasses.field(default=None, repr=False, compare=False)
 
     def positions(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Predicted (x, y) at the given times, seconds."""
@@ -184,6 +190,35 @@ class RegionOfInterest:
         return cube[..., self.r0 : self.r1, self.c0 : self.c1]
 
 
+@dataclasses.dataclass(frozen=True)
+class TrackEvidence:
+    """The stack detector's per-track work, handed on to ``giirs.pipeline.measure_track``.
+
+    Attributes
+    ----------
+    roi : RegionOfInterest
+        Region of the track (``roi_for_track`` with ``TRACK_MARGIN_PX``).
+    unclipped : ndarray, shape (C, h, w), float32
+        Eq. 4 fixed noise removed from the raw region, not clipped (Eq. 5 without the clip).
+    com : (x, y, flux) of ndarrays, shape (C,)
+        Centres of mass (Eq. 12) in region coordinates and their energies, from
+        :func:`giirs.centroid.track_com` on the clipped region at the predicted positions.
+    line : LineFit or None
+        The motion check's Eq. 13-14 fit (detector coordinates) when it used every frame,
+        and so is the fit the measurement would make.
+    """
+
+    roi: RegionOfInterest
+    unclipped: np.ndarray
+    com: tuple[np.ndarray, np.ndarray, np.ndarray]
+    line: LineFit | None = None
+
+
+#: Margin of the region of interest around a predicted track, pixels: room for the 7 x 7 boxes
+#: of the checks and the PSF fit's rows and columns (2 + 1 px) plus a seed error.
+TRACK_MARGIN_PX = 5
+
+
 def roi_for_track(
     x: np.ndarray, y: np.ndarray, shape: tuple[int, int], margin: int = 5
 ) -> RegionOfInterest:
@@ -196,13 +231,6 @@ def roi_for_track(
     return RegionOfInterest(r0, max(r1, r0 + 1), c0, max(c1, c0 + 1))
 
 
-def _mad_sigma(values: np.ndarray) -> float:
-    """Robust standard deviation 1.4826 * median(|v - median(v)|)."""
-    v = values.ravel()
-    med = np.median(v)
-    return float(1.4826 * np.median(np.abs(v - med)))
-
-
 def estimate_pixel_noise(frames: np.ndarray, step: int = 3) -> float:
     """Per-pixel temporal noise sigma from two middle frames: 1.4826 MAD(I_a - I_b) / sqrt 2.
 
@@ -212,10 +240,26 @@ def estimate_pixel_noise(frames: np.ndarray, step: int = 3) -> float:
     a = frames.shape[0] // 2
     diff = np.subtract(frames[a, ::step, ::step], frames[a - 1, ::step, ::step],
                        dtype=np.float32)
-    return _mad_sigma(diff) / float(np.sqrt(2.0))
+    return mad_sigma(diff) / float(np.sqrt(2.0))
 
 
 _BINOMIAL = np.array([0.25, 0.5, 0.25], dtype=np.float32)
+
+
+def _binomial_smooth(image: np.ndarray, axis: int) -> np.ndarray:
+    """``image`` correlated with (1/4, 1/2, 1/4) along ``axis``, edges reflected.
+
+    The same as ``ndimage.correlate1d(image, _BINOMIAL, axis)`` (mode "reflect") to float32
+    rounding, in three array operations instead of a generic kernel loop (3x faster here).
+    """
+    result = np.empty_like(image, order="C")  # C order whatever the axis, like the input
+    a, out = np.moveaxis(image, axis, 0), np.moveaxis(result, axis, 0)
+    np.add(a[:-2], a[2:], out=out[1:-1])
+    out[1:-1] *= 0.25
+    out[1:-1] += 0.5 * a[1:-1]
+    out[0] = 0.75 * a[0] + 0.25 * a[1]
+    out[-1] = 0.75 * a[-1] + 0.25 * a[-2]
+    return result
 
 
 def _normalised_stack(
@@ -227,11 +271,11 @@ def _normalised_stack(
     if highpass:
         # Only a background that changes in time survives the Eq. 1 subtraction, and smoothly.
         stack -= ndimage.uniform_filter(stack, highpass, mode="nearest")
-    along_x = ndimage.correlate1d(stack, _BINOMIAL, 0)
-    smooth = ndimage.correlate1d(along_x, _BINOMIAL, 1)
+    along_x = _binomial_smooth(stack, 0)
+    smooth = _binomial_smooth(along_x, 1)
     full = np.nonzero(coverage == frames.shape[0])[0]
     rows = slice(full[0], full[-1] + 1, 3) if full.size else slice(None, None, 3)
-    sigma = _mad_sigma(smooth[rows, ::3])
+    sigma = mad_sigma(smooth[rows, ::3])
     # Without noise the MAD vanishes; the smoothed stack of C frames of pixel noise s has a
     # standard deviation of about 0.85 * 0.375 * sqrt(C) * s (binomial weights, Eq. 1 removal).
     sigma = max(sigma, 0.8 * 0.85 * 0.375 * np.sqrt(frames.shape[0]) * pixel_sigma)
@@ -249,16 +293,22 @@ def _peaks(norm: np.ndarray, along_x: np.ndarray, threshold: float, limit: int, 
     maxima are taken before the smoothing along y, which would merge a star 2.5 px from a
     brighter one into its shoulder (a 0.3 px PSF has no width in y to smooth over).
     """
-    xs, ys = np.nonzero(norm >= threshold)
+    # flatnonzero + divmod: 2-D np.nonzero costs 20x more here
+    xs, ys = np.divmod(np.flatnonzero(norm >= threshold), norm.shape[1])
     if xs.size == 0:
         return []
+    # Local maxima of along_x over the 3 x 3 neighbourhood (edges replicated), tested on the
+    # pixels above the threshold only.
+    n_x, n_y = along_x.shape
+    di, dj = np.meshgrid(np.arange(-1, 2), np.arange(-1, 2), indexing="ij")
+    neighbours = along_x[np.clip(xs[:, None] + di.ravel(), 0, n_x - 1),
+                         np.clip(ys[:, None] + dj.ravel(), 0, n_y - 1)]
+    local_max = along_x[xs, ys] >= neighbours.max(axis=1)
+    xs, ys = xs[local_max], ys[local_max]
     order = np.argsort(norm[xs, ys])[::-1]
     peaks: list[tuple[int, int]] = []
     for k in order:
         i, j = int(xs[k]), int(ys[k])
-        window = along_x[max(i - 1, 0) : i + 2, max(j - 1, 0) : j + 2]
-        if along_x[i, j] < window.max():
-            continue
         if any((i - a) ** 2 + (j - b) ** 2 < min_sep**2 for a, b in peaks):
             continue
         peaks.append((i, j))
@@ -316,7 +366,8 @@ def _frame_flux(
     j = np.floor(np.nan_to_num(y) + 0.5).astype(int) - roi.c0
     ok = known & (i >= 0) & (i < h) & (j >= 0) & (j < w)
     pad = 3
-    padded = np.pad(cube, ((0, 0), (pad, pad), (pad, pad)), constant_values=np.nan)
+    padded = np.full((n, h + 2 * pad, w + 2 * pad), np.nan, dtype=np.result_type(cube, np.float32))
+    padded[:, pad : pad + h, pad : pad + w] = cube
     off = np.arange(-pad, pad + 1)
     ii = np.clip(i, 0, h - 1)[:, None, None] + pad + off[None, :, None]
     jj = np.clip(j, 0, w - 1)[:, None, None] + pad + off[None, None, :]
@@ -355,7 +406,7 @@ def background_varies(frames: np.ndarray, noise_sigma: float, step: int = 8) -> 
     # hits but, unlike the median of integer counts, do not jump by half a count; a sky that
     # brightens by more than the clip still moves them by the clip width.
     sigma = float(np.sqrt(noise_sigma**2 + 1.0 / 12.0))
-    centre = float(np.median(sample[sample.shape[0] // 2]))
+    centre = median(sample[sample.shape[0] // 2])
     levels = np.clip(sample, centre - 6 * sigma, centre + 6 * sigma).mean(axis=1)
     spread = float(np.max(levels) - np.min(levels))
     return spread > 8.0 * sigma / np.sqrt(sample.shape[1])
@@ -457,7 +508,7 @@ def detect_stack(
                 **base, score=float(norm[i, j]), support=0,
                 reason=f"inside the detector in only {int(vis.sum())} frames"))
             continue
-        roi = roi_for_track(x_pred, y_pred, shape, margin=4)
+        roi = roi_for_track(x_pred, y_pred, shape, margin=TRACK_MARGIN_PX)
         raw = roi.cut(frames)
         denoised = remove_fixed_noise(raw, exclusion_masks(raw, n_s), clip=False)  # Eq. 4
         flux = _frame_flux(denoised, roi, np.where(vis, x_pred, np.nan), y_pred,
@@ -465,8 +516,9 @@ def detect_stack(
         good = np.isfinite(flux)
         # The noise where the track is: stray light makes it larger than the frame's typical
         # noise (shot noise grows with the sky), the lens-hood shade smaller.
-        local = denoised - np.median(denoised, axis=(1, 2), keepdims=True)
-        sigma_local = _mad_sigma(local) / np.sqrt(1.0 + 1.0 / counts.mean())
+        flat = denoised.reshape(denoised.shape[0], -1)
+        local = flat - row_medians(flat)[:, None]
+        sigma_local = mad_sigma(local) / np.sqrt(1.0 + 1.0 / counts.mean())
         sigma_f = sigma_f_unit * max(sigma_local, 1.0 / np.sqrt(12.0))
         f = np.sort((flux / sigma_f)[good])
         kept = f[: max(f.size - 2, 1)]  # an impulse hit lives in one frame: leave two out
@@ -499,10 +551,13 @@ def detect_stack(
             conc = _concentration(stack, i, j)
             if conc < config.min_concentration:
                 reason = f"extended, not point-like (concentration {conc:.2f})"
+        evidence = None
         if not reason:
-            cand, reason = _check_motion(cand, denoised, roi, times, x_pred, y_pred, vis, flux,
-                                         sigma_f, config)
-        candidates.append(dataclasses.replace(cand, accepted=not reason, reason=reason))
+            cand, reason, com, line = _check_motion(cand, denoised, roi, times, x_pred, y_pred,
+                                                    vis, flux, sigma_f, config)
+            evidence = None if reason else TrackEvidence(roi, denoised, com, line)
+        candidates.append(dataclasses.replace(cand, accepted=not reason, reason=reason,
+                                              evidence=evidence))
         if not reason:
             accepted_xy.append((x_ref, y_ref))
             accepted_peak.append(float(norm[i, j]))
@@ -520,23 +575,33 @@ def _check_motion(
     flux: np.ndarray,
     sigma_f: np.ndarray,
     config: DetectionConfig,
-) -> tuple[TrackCandidate, str]:
-    """Velocity and straightness of the per-frame centres where the star clearly shows."""
+) -> tuple[TrackCandidate, str, tuple[np.ndarray, np.ndarray, np.ndarray], LineFit | None]:
+    """Velocity and straightness of the per-frame centres where the star clearly shows.
+
+    Returns the candidate with its measured motion, the reason for a rejection ("" when it
+    passes), the centres of mass it measured (region coordinates, with their energies) and
+    its line fit when every frame took part in it (None otherwise).
+    """
     clipped = np.maximum(denoised, 0.0)
-    xc, yc, _ = track_com(clipped, x_pred - roi.r0, y_pred - roi.c0)
+    com = track_com(clipped, x_pred - roi.r0, y_pred - roi.c0)
+    xc, yc, _ = com
     strong = vis & np.isfinite(flux) & (flux > 3.0 * sigma_f) & np.isfinite(xc) & np.isfinite(yc)
     if strong.sum() < 6 or np.ptp(times[strong]) < 0.5 * np.ptp(times):
-        return cand, ""  # too faint to measure the motion: the stack test stands alone
-    fit = fit_track_lsf(times[strong], xc[strong] + roi.r0, yc[strong] + roi.c0)
+        return cand, "", com, None  # too faint to measure the motion: the stack test stands
+    if strong.all():
+        fit = fit_track_lsf(times, xc + roi.r0, yc + roi.c0)  # = the measurement's own fit
+    else:
+        fit = fit_track_lsf(times[strong], xc[strong] + roi.r0, yc[strong] + roi.c0)
     cand = dataclasses.replace(cand, vx_fit=fit.vx, vy_fit=fit.vy, straightness=fit.rms)
     v = cand.velocity
     if abs(fit.vx / v - 1.0) > config.max_velocity_error:
-        return cand, f"velocity {fit.vx:.2f} px/s disagrees with the expected {v:.2f} px/s"
+        return (cand, f"velocity {fit.vx:.2f} px/s disagrees with the expected {v:.2f} px/s",
+                com, None)
     if abs(fit.vy) > config.max_vy_px_s:
-        return cand, f"drifts along y at {fit.vy:.2f} px/s"
+        return cand, f"drifts along y at {fit.vy:.2f} px/s", com, None
     if fit.rms > config.max_straightness_px:
-        return cand, f"not a straight track (RMS {fit.rms:.2f} px)"
-    return cand, ""
+        return cand, f"not a straight track (RMS {fit.rms:.2f} px)", com, None
+    return cand, "", com, fit if strong.all() else None
 
 
 def line_integrals(fused: np.ndarray, length: int) -> np.ndarray:

@@ -143,3 +143,72 @@ def test_vectorised_track_com_equals_per_frame_com_including_edges():
             ref = center_of_mass(frames[k], xp[k], yp[k]) if np.isfinite(xp[k]) else (
                 np.nan, np.nan, 0.0)
             np.testing.assert_allclose([x[k], y[k], flux[k]], ref, atol=1e-12)
+
+
+@pytest.mark.parametrize("phase", [-0.45, -0.3, -0.1, 0.0, 0.17, 0.25, 0.49])
+def test_com_phase_correction_inverts_the_pixel_phase_error(phase):
+    from giirs.centroid import com_phase_bias, correct_com_phase
+
+    frame = np.zeros((9, 9))
+    render_spot(frame, 4.0, 4.0 + phase, 1000.0, 0.3)
+    _, y_com, _ = center_of_mass(frame, 4.0, 4.0 + phase)
+    # The 3 x 3 centre of mass of a 0.3 px Gaussian is pulled towards the pixel centre...
+    if 0.05 < abs(phase) < 0.45:
+        assert abs(y_com - 4.0) < abs(phase) - 0.02
+    # ... and the analytic curve undoes it (up to the table's interpolation).
+    assert float(correct_com_phase(y_com, 0.3)) == pytest.approx(4.0 + phase, abs=2e-5)
+    d, measured = com_phase_bias(0.3)
+    assert np.all(np.diff(measured) > 0) and measured[[0, -1]] == pytest.approx([-0.4994, 0.4994],
+                                                                               abs=1e-4)
+
+
+def test_gauss_newton_reaches_the_least_squares_minimum():
+    from scipy.optimize import least_squares
+
+    from giirs import fit as fit_module
+
+    x_ref, y0, sigma = 15.2, 5.3, 4.0
+    config = PsfFitConfig(fit_background=False, exposure=1 / 3)
+    for seed in range(5):
+        cube = _track_cube(x_ref, y0, 150.0, sigma_n=sigma, seed=seed,
+                           bg=np.full((30, 11), 200.0))
+        init = _seed(x_ref, y0)
+        fit = fit_track_psf(cube, TIMES, init, noise_sigma=sigma, config=config)
+        # The same model minimised by MINPACK to tight tolerances.
+        region = cube[:, :, 3:8]
+        model = fit_module._TrackModel(region, np.ones(region.shape[1:], bool), 0, 3,
+                                       TIMES - T_REF, config, sigma)
+        model.select(np.ones(24, bool))
+        ref = least_squares(model.residuals, np.array([init.x0, init.vx, init.y0, init.vy]),
+                            jac=model.jacobian, method="lm", xtol=1e-12, ftol=1e-12)
+        std = np.sqrt(np.diag(fit.covariance))
+        got = np.array([fit.x0, fit.vx, fit.y0, fit.vy])
+        assert np.all(np.abs(got - ref.x) < 0.01 * std), (got - ref.x) / std
+        assert fit.nfev <= 5
+
+
+def test_psf_fit_converges_from_a_poor_seed():
+    # 0.8 px off in x and 0.45 px in y: the Gauss-Newton steps (or their fallback) still land.
+    bg = 200 + 5 * np.random.default_rng(3).standard_normal((30, 11))
+    x_ref, y0 = 15.37, 5.2
+    cube = _track_cube(x_ref, y0, 300.0, bg=bg)
+    fit = fit_track_psf(cube, TIMES, _seed(x_ref, y0, dx=0.8, dy=0.45), noise_sigma=1.0)
+    assert fit.success
+    assert fit.x0 == pytest.approx(x_ref, abs=1e-5)
+    assert fit.y0 == pytest.approx(y0, abs=1e-5)
+
+
+def test_psf_fit_with_frame_offsets_and_saturated_pixels_is_exact_without_noise():
+    # Stray light adds a level that changes from frame to frame; saturated pixels are left out.
+    bg = 200 + 5 * np.random.default_rng(4).standard_normal((30, 11))
+    x_ref, y0 = 15.37, 5.3
+    cube = _track_cube(x_ref, y0, 3000.0, bg=bg)
+    cube += np.linspace(0.0, 40.0, 24)[:, None, None]
+    peak = cube.max()
+    fit = fit_track_psf(cube, TIMES, _seed(x_ref, y0), noise_sigma=1.0,
+                        saturation=0.8 * peak)  # clips the brightest pixels of some frames
+    assert fit.success
+    assert fit.x0 == pytest.approx(x_ref, abs=1e-6)
+    assert fit.y0 == pytest.approx(y0, abs=1e-6)
+    np.testing.assert_allclose(fit.backgrounds - fit.backgrounds.mean(),
+                               np.linspace(0.0, 40.0, 24) - 20.0, atol=1e-6)

@@ -242,3 +242,32 @@ def test_other_frame_rates_use_their_own_exposure_and_drift():
     result = process(seq)
     assert result.status == "ok", result.reason
     assert match(result, truth)[0] < 0.005
+
+
+def test_measurement_reuses_the_detector_work_without_changing_it():
+    # The stack detector hands its Eq. 4 region and centres of mass on; measuring the track
+    # from scratch must give the same numbers.
+    seq, _ = scene([PixelStar(100.0, 50.3, 6.0), PixelStar(180.0, 200.6, 5.0)], sigma_n=5.0,
+                   seed=4)
+    config = PipelineConfig()
+    from giirs import instrument
+    from giirs.trajectory import detect_stack
+
+    config = dataclasses.replace(config, psf=dataclasses.replace(config.psf, exposure=1 / 3))
+    cands, _ = detect_stack(seq.frames, seq.times, velocity=float(instrument.drift_velocity(
+        seq.los_dec)), n_s=5, noise_sigma=5.0, saturation=4095)
+    accepted = [c for c in cands if c.accepted]
+    assert len(accepted) == 2 and all(c.evidence is not None for c in accepted)
+    assert any(c.evidence.line is not None for c in accepted)  # bright: every frame strong
+    for cand in accepted:
+        reused = pipeline.measure_track(seq.frames, seq.times, cand, n_s=5, noise_sigma=5.0,
+                                        config=config)
+        fresh = pipeline.measure_track(seq.frames, seq.times,
+                                       dataclasses.replace(cand, evidence=None), n_s=5,
+                                       noise_sigma=5.0, config=config)
+        np.testing.assert_array_equal(reused.x_com, fresh.x_com)
+        np.testing.assert_array_equal(reused.com_flux, fresh.com_flux)
+        assert (reused.lsf.x0, reused.lsf.y0, reused.lsf.vx) == (fresh.lsf.x0, fresh.lsf.y0,
+                                                                  fresh.lsf.vx)
+        np.testing.assert_array_equal(reused.x, fresh.x)
+        np.testing.assert_array_equal(reused.y, fresh.y)

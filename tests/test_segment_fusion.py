@@ -60,3 +60,29 @@ def test_comoving_stack_gathers_a_moving_point():
     b, cov = comoving_stack(cube, times, v, t_ref, subtract_mean=True, pad=3)
     np.testing.assert_allclose(a, b, atol=2e-3)
     assert cov.shape == (46,) and cov.max() == 24
+
+
+def test_comoving_stack_of_integer_frames_equals_the_float_sum():
+    # Integer frames are accumulated exactly in int32; the float path must agree.
+    times = np.arange(24) / 3.0
+    rng = np.random.default_rng(5)
+    cube = rng.integers(0, 4096, size=(24, 50, 7)).astype(np.uint16)
+    for subtract_mean in (False, True):
+        a, cov_a = comoving_stack(cube, times, 1.3, 4.0, pad=6, subtract_mean=subtract_mean)
+        b, cov_b = comoving_stack(cube.astype(np.float64), times, 1.3, 4.0, pad=6,
+                                  subtract_mean=subtract_mean)
+        np.testing.assert_array_equal(cov_a, cov_b)
+        np.testing.assert_allclose(a, b, atol=0.05)  # float32 rounding of ~1e5-count sums
+        assert a.dtype == np.float32
+
+
+def test_binomial_smoothing_equals_scipy_correlate1d():
+    from scipy import ndimage
+
+    from giirs.trajectory import _BINOMIAL, _binomial_smooth
+
+    image = np.random.default_rng(1).normal(0, 10, (31, 17)).astype(np.float32)
+    for axis in (0, 1):
+        np.testing.assert_allclose(_binomial_smooth(image, axis),
+                                   ndimage.correlate1d(image, _BINOMIAL, axis), atol=1e-5)
+

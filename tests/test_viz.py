@@ -16,7 +16,13 @@ from giirs.result import SequenceResult  # noqa: E402
 from viz import make_recorder, open_recording, summarize  # noqa: E402
 from viz.coords import uv_to_xy, xy_to_uv  # noqa: E402
 from viz.readers import recording_paths  # noqa: E402
-from viz.recorder import RerunRecorder, compact_exact, tmp_path_for  # noqa: E402
+from viz.recorder import (  # noqa: E402
+    RerunRecorder,
+    compact_exact,
+    frame_scale,
+    scaled_uint16,
+    tmp_path_for,
+)
 from viz.synthetic import drive, simulated_sequence  # noqa: E402
 
 
@@ -269,6 +275,81 @@ def test_compact_storage_is_exact_for_integer_valued_floats() -> None:
     frac = ints + np.float32(0.123456)
     out = compact_exact(frac)
     assert out.dtype == np.float32 and np.max(np.abs(out - frac)) <= 2.0**-11
+
+
+def test_noise_cubes_are_stored_as_scaled_integers_and_read_back(
+        full_run: dict[str, Any]) -> None:
+    """Eq. 4 mask: uint16 sums with meter = C_i, bit-exact; denoised, segmented within 2**-11."""
+    from rerun.chunk import RrdReader
+
+    r = open_recording(full_run["path"])
+    noise, segment = full_run["mem"].stages["noise"][0], full_run["mem"].stages["segment"][0]
+    counts = frame_scale(noise["mask"].shape[0], noise["n_s"], noise["method"])
+    assert counts is not None and counts.max() > 1
+    assert np.array_equal(r.cube("frames/noise_mask"), noise["mask"])  # bit-exact
+    for entity, cube in (("frames/denoised", noise["denoised"]),
+                         ("frames/segmented", segment["segmented"])):
+        assert np.max(np.abs(r.cube(entity) - cube)) <= 2.0**-11, entity
+    cs = RrdReader(full_run["path"]).stream().filter(content="/frames/noise_mask").collect()
+    df = cs.reader("frame", contents="/frames/noise_mask").to_pandas()
+    meters = [m[0] for m in df["/frames/noise_mask:DepthImage:meter"]]
+    assert meters == counts.tolist()
+    fmt = df["/frames/noise_mask:DepthImage:format"].iloc[0][0]
+    assert int(fmt["channel_datatype"]) == 8  # U16 (Rerun ChannelDatatype code)
+
+
+def test_scaled_uint16_refuses_what_it_cannot_hold() -> None:
+    c = np.array([18, 17], np.float32)
+    sums = np.array([[[1, 2, 0]], [[3, 65535, 7]]], np.float32)
+    cube = sums / c[:, None, None]
+    out = scaled_uint16(cube, c)
+    assert out is not None and np.array_equal(out, sums.astype(np.uint16))
+    assert scaled_uint16(cube * 2, c) is None          # beyond 65535 / C_i
+    assert scaled_uint16(-cube - 1, c) is None         # negative
+    assert scaled_uint16(cube + 0.01, c) is None       # not a ratio with these C_i
+    nan = cube.copy()
+    nan[1, 0, 2] = np.nan
+    assert scaled_uint16(nan, c) is None
+    assert frame_scale(24, 5, "eq4").tolist()[:3] == [18.0, 17.0, 16.0]
+    assert frame_scale(24, 5, "eq1").tolist() == [24.0] * 24
+    assert frame_scale(24, 5, "other") is None and frame_scale(4, 5, "eq4") is None
+
+
+def test_unscalable_noise_cube_falls_back_to_floats(tmp_path: Path) -> None:
+    """A mask that is no ratio of integer sums (unknown method) is stored as float32."""
+    seq = simulated_sequence("fallback", x0=100.0, y0=150.0, amplitude=3000.0)
+    rng = np.random.default_rng(3)
+    mask = (200 + rng.normal(0, 3, seq.frames.shape)).astype(np.float32)
+    rec = make_recorder("full", tmp_path)
+    rec.begin(seq, None)
+    rec.stage("raw", frames=seq.frames, times=seq.times)
+    rec.stage("noise", mask=mask, denoised=np.maximum(seq.frames - mask, 0), n_s=5,
+              method="custom")
+    rec.end({"sequence": "fallback", "status": "ok", "reason": "", "target": None,
+             "stars": []})
+    back = open_recording(rec.path).cube("frames/noise_mask")
+    assert back.dtype == np.float32 and np.max(np.abs(back - mask)) <= 2.0**-11
+
+
+def test_recorders_leave_no_rerun_threads_behind(tmp_path: Path) -> None:
+    """Each finished recording (and its blueprint stream) stops its native threads."""
+    import os
+
+    def tasks() -> int:
+        return len(os.listdir("/proc/self/task"))
+
+    if not os.path.isdir("/proc/self/task"):
+        pytest.skip("needs /proc")
+    seq = simulated_sequence("threads", x0=100.0, y0=150.0, amplitude=3000.0)
+    drive(make_recorder("full", tmp_path / "warm"), seq)
+    before = tasks()
+    for k in range(4):
+        for policy in ("full", "summary"):
+            drive(make_recorder(policy, tmp_path / f"{policy}-{k}"), seq)
+    assert tasks() <= before + 1
+    from rerun.chunk import RrdReader
+
+    assert RrdReader(tmp_path / "full-3" / "threads.rrd").blueprints()
 
 
 # -- many recordings ----------------------------------------------------------------------------

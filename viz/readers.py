@@ -127,12 +127,23 @@ def _blob(cell: Any) -> np.ndarray:
     return cell.values[0].values.to_numpy(zero_copy_only=True)
 
 
-def _decode_image(buffer_cell: Any, format_cell: Any, as_float: bool) -> np.ndarray:
-    """One image from its Arrow ``buffer`` and ``format`` cells."""
+def _decode_image(buffer_cell: Any, format_cell: Any, as_float: bool,
+                  meter_cell: Any = None) -> np.ndarray:
+    """One image from its Arrow ``buffer`` and ``format`` cells (and DepthImage ``meter``).
+
+    Integer DepthImages are divided by their ``meter`` in float32 (the recorder stores e.g. the
+    Eq. 4 mask as the integer sums ``mask_i * C_i`` with ``meter = C_i``); no meter means 1.
+    """
     fmt = _first(_py(format_cell))
     dtype = _DTYPES[_CHANNEL_CODES[int(fmt["channel_datatype"])]]
     image = _blob(buffer_cell).view(dtype).reshape(int(fmt["height"]), int(fmt["width"]))
-    return image.astype(np.float32) if as_float else image.copy()
+    if not as_float:
+        return image.copy()
+    out = image.astype(np.float32)
+    meter = None if meter_cell is None else _first(_py(meter_cell))
+    if meter is not None and image.dtype.kind in "iu" and float(meter) != 1.0:
+        out /= np.float32(meter)
+    return out
 
 
 def _first(value: Any) -> Any:
@@ -223,18 +234,19 @@ class Recording:
         """
         rows = self._rows(entity)
         arch, as_float = self._image_component(rows)
-        buf, fmt = f"{arch}:buffer", f"{arch}:format"
+        buf, fmt, met = f"{arch}:buffer", f"{arch}:format", f"{arch}:meter"
         if frame is None:
             if buf not in rows.static:
                 raise ValueError(f"{entity!r} is per frame: pass frame=")
-            return _decode_image(rows.static[buf], rows.static[fmt], as_float)
+            return _decode_image(rows.static[buf], rows.static[fmt], as_float,
+                                 rows.static.get(met))
         frames, bufs = rows.latest_per_frame(buf)
         _, fmts = rows.latest_per_frame(fmt)
         hit = np.flatnonzero(frames == int(frame))
         if not hit.size:
             raise KeyError(f"{self.path}: {entity!r} has no frame {frame}")
         k = int(hit[0])
-        return _decode_image(bufs[k], fmts[k], as_float)
+        return _decode_image(bufs[k], fmts[k], as_float, self._meters(rows, arch, frames)[k])
 
     def cube(self, entity: str) -> np.ndarray:
         """All frames of a per-frame image entity, stacked in frame order.
@@ -251,10 +263,21 @@ class Recording:
         """
         rows = self._rows(entity)
         arch, as_float = self._image_component(rows)
-        _, bufs = rows.latest_per_frame(f"{arch}:buffer")
+        frames, bufs = rows.latest_per_frame(f"{arch}:buffer")
         _, fmts = rows.latest_per_frame(f"{arch}:format")
-        return np.stack([_decode_image(b, f, as_float)
-                         for b, f in zip(bufs, fmts, strict=True)])
+        meters = self._meters(rows, arch, frames)
+        return np.stack([_decode_image(b, f, as_float, m)
+                         for b, f, m in zip(bufs, fmts, meters, strict=True)])
+
+    @staticmethod
+    def _meters(rows: _Rows, arch: str, frames: np.ndarray) -> list[Any]:
+        """The ``meter`` cell in force at each of ``frames`` (None where there is none)."""
+        if arch != "DepthImage":
+            return [None] * len(frames)
+        have, cells = rows.latest_per_frame("DepthImage:meter")
+        at = dict(zip(have.tolist(), cells, strict=True))
+        static = rows.static.get("DepthImage:meter")
+        return [at.get(int(f), static) for f in frames]
 
     # -- overlays and series ------------------------------------------------------------------
     def points(self, entity: str) -> pd.DataFrame:

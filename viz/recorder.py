@@ -42,11 +42,15 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import rerun as rr
+import rerun_bindings as rr_bindings
 
 from viz import features as feat
 from viz.coords import xy_to_uv
 
 __all__ = ["RerunRecorder", "POLICIES", "make_recorder", "tmp_path_for", "final_path_for"]
+
+#: Application id of every recording (and of its blueprint).
+APPLICATION_ID = "giirs"
 
 #: Recording policies understood by :func:`make_recorder`.
 POLICIES: tuple[str, ...] = ("full", "failures", "summary", "off")
@@ -157,6 +161,8 @@ class _Writer:
         self.times = np.asarray(times, dtype=float)
         self.n_log = 0
         self.fit_count: dict[int, int] = {}
+        #: Per-frame integer denominators of the noise stage (C_i of Eq. 4), or None.
+        self.scale: np.ndarray | None = None
 
     # -- helpers ------------------------------------------------------------------------------
     def _indexes(self, frames: np.ndarray | None = None) -> list[rr.TimeColumn]:
@@ -176,22 +182,41 @@ class _Writer:
                                                        format=[fmt] * n))
 
     def cube_depth(self, entity: str, cube: np.ndarray, value_range: tuple[float, float],
-                   colormap: str = "Viridis") -> None:
+                   colormap: str = "Viridis", scale: np.ndarray | None = None) -> None:
         """Send a float cube as a ``DepthImage`` column with a fixed colormap and range.
 
         A DepthImage, not an Image, because the viewer auto-stretches Images to their min..max
-        and one hot pixel then hides the faint structure an analyst is looking for. The cube
-        is stored in the most compact dtype that holds it *exactly* (:func:`compact_exact`).
+        and one hot pixel then hides the faint structure an analyst is looking for.
+
+        Storage: with ``scale`` (one positive integer per frame, e.g. the C_i of Eq. 4), the
+        cube goes as uint16 ``rint(cube * scale_i)`` with ``meter = scale_i`` when that is
+        within 2**-11 counts of the cube everywhere (:func:`scaled_uint16`): the Eq. 4 mask
+        is exactly such a ratio of integer sums, and so are the denoised and segmented
+        frames to float32 rounding. Half the bytes of float32, and mostly incompressible
+        integers, which Rerun's LZ4 passes ~5x faster than float32 noise. Otherwise the most
+        compact dtype that holds it within 2**-11 counts (:func:`compact_exact`). The reader
+        divides integer depth buffers by their ``meter`` (the viewer shows ``value / meter``
+        on hover), and the colormap range is scaled with it.
         """
-        cube = compact_exact(np.asarray(cube))
         n, h, w = cube.shape
+        enc = scaled_uint16(cube, scale) if scale is not None else None
+        if enc is not None:
+            buf = enc
+            meter = np.asarray(scale, np.float32).reshape(-1)
+            lo, hi = value_range
+            ranges = np.column_stack([lo * meter, hi * meter]).astype(np.float64)
+        else:
+            buf = compact_exact(np.asarray(cube))
+            # Integer buffers need meter = 1: the viewer's default for them is 1000.
+            meter = np.ones(n, np.float32) if buf.dtype.kind in "iu" else None
+            ranges = np.tile(np.asarray(value_range, np.float64), (n, 1))
         fmt = rr.components.ImageFormat(width=w, height=h,
-                                        channel_datatype=_RAW_FORMAT_DTYPES[cube.dtype])
+                                        channel_datatype=_RAW_FORMAT_DTYPES[buf.dtype])
         self.rec.send_columns(
             entity, indexes=self._indexes(),
-            columns=rr.DepthImage.columns(buffer=_blob_column(cube), format=[fmt] * n,
-                                          colormap=[colormap] * n,
-                                          depth_range=[value_range] * n))
+            columns=rr.DepthImage.columns(buffer=_blob_column(buf), format=[fmt] * n,
+                                          meter=meter, colormap=[colormap] * n,
+                                          depth_range=ranges))
 
     def scalars(self, entity: str, values: np.ndarray) -> None:
         """Send one scalar per frame (NaN frames left out, so the plot shows gaps)."""
@@ -229,11 +254,15 @@ class _Writer:
     def noise(self, mask: np.ndarray | None = None, denoised: np.ndarray | None = None,
               **extra: Any) -> None:
         """Stage ``noise``: fixed-noise mask and denoised cube, each with a robust range."""
+        cube = mask if mask is not None else denoised
+        if cube is not None:
+            self.scale = frame_scale(np.shape(cube)[0], extra.get("n_s"), extra.get("method"))
         if mask is not None:
-            self.cube_depth("frames/noise_mask", mask, feat.robust_range(mask, 0.5, 99.5))
+            self.cube_depth("frames/noise_mask", mask, feat.robust_range(mask, 0.5, 99.5),
+                            scale=self.scale)
         if denoised is not None:
             self.cube_depth("frames/denoised", denoised, feat.robust_range(denoised, 1, 99.99),
-                            colormap="Inferno")
+                            colormap="Inferno", scale=self.scale)
         info = {k: extra[k] for k in ("n_s", "method") if k in extra}
         if info:
             self.rec.log("frames/noise_mask/info", rr.AnyValues(**_jsonable(info)), static=True)
@@ -243,8 +272,10 @@ class _Writer:
         """Stage ``segment``: the segmented cube (mostly zeros, compresses well) and Eq. 7."""
         if segmented is not None:
             hi = float(np.max(segmented)) if np.size(segmented) else 1.0
+            scale = self.scale if self.scale is not None and \
+                self.scale.size == np.shape(segmented)[0] else None
             self.cube_depth("frames/segmented", segmented, (0.0, max(hi, 1.0)),
-                            colormap="Inferno")
+                            colormap="Inferno", scale=scale)
         if thresholds is not None:
             self.scalars("frames/thresholds", thresholds)
 
@@ -362,6 +393,47 @@ class _Writer:
                      rr.AnyValues(**_jsonable({**features, "policy": policy})), static=True)
 
 
+def _save_with_blueprint(rec: rr.RecordingStream, path: Path, blueprint: Any) -> None:
+    """``rec.save(path, default_blueprint=blueprint)``, without leaking the blueprint stream.
+
+    ``save`` logs the blueprint into a temporary blueprint stream whose memory sink is handed
+    to the file sink, and never disconnects it: its two native threads then outlive it
+    (:func:`_reap_streams` does not catch it). This does the same steps with the same Rerun
+    calls (``rerun.blueprint.api.create_in_memory_blueprint``) and disconnects that stream
+    once its messages are in the file sink. Falls back to ``save`` if those internals move.
+    """
+    try:
+        from rerun.recording_stream import RecordingStream
+
+        bp = blueprint.to_blueprint()
+        stream = RecordingStream._from_native(rr_bindings.new_blueprint(
+            application_id=APPLICATION_ID, make_default=False, make_thread_default=False,
+            default_enabled=True))
+        log_to_stream = bp._log_to_stream
+    except (AttributeError, ImportError, TypeError):
+        rec.save(path, default_blueprint=blueprint)
+        return
+    stream.set_time("blueprint", sequence=0)
+    log_to_stream(stream)
+    storage = stream.memory_recording().storage
+    rr_bindings.save(path=str(path), default_blueprint=storage, recording=rec.to_native())
+    stream.disconnect()
+
+
+def _reap_streams() -> None:
+    """Stop the threads of recording streams nobody references any more.
+
+    A ``RecordingStream`` that was disconnected and dropped keeps its two to four native
+    threads (batcher, file sink) alive until this sweep, which ``rr.init`` also runs: without
+    it a run over N sequences accumulates 2-4 N idle threads that wake every flush tick
+    (200 threads after 50 full recordings made every later sequence ~10 ms slower on one
+    core). Only orphaned streams are touched; live ones, such as the user's, are left alone.
+    """
+    reap = getattr(rr_bindings, "flush_and_cleanup_orphaned_recordings", None)
+    if reap is not None:
+        reap()
+
+
 def _blob_column(cube: np.ndarray) -> pa.Array:
     """The frames of a C-contiguous cube as an Arrow list-of-bytes array, without copying.
 
@@ -416,6 +488,83 @@ def compact_exact(cube: np.ndarray, quantum: float | None = FLOAT_QUANTUM) -> np
     out = np.multiply(cube, np.float32(1.0 / quantum), dtype=np.float32)
     np.rint(out, out=out)
     np.multiply(out, np.float32(quantum), out=out)
+    return out
+
+
+def frame_scale(n_frames: int, n_s: Any, method: Any) -> np.ndarray | None:
+    """The per-frame integer denominators of a fixed-noise mask, or None when unknown.
+
+    Eq. 4 divides a sum of ``C_i`` integer frames by ``C_i`` (:func:`giirs.noise.exclusion_counts`);
+    Eq. 1 divides the sum of all C frames by C. So ``mask_i * C_i`` is an integer, and so is
+    ``(raw_i - mask_i) * C_i`` (denoised, segmented) up to float32 rounding.
+
+    Parameters
+    ----------
+    n_frames : int
+    n_s : int or None
+        Frame threshold N^s of the noise stage.
+    method : str or None
+        ``"eq4"`` or ``"eq1"`` (``PipelineConfig.noise_mask``).
+
+    Returns
+    -------
+    ndarray of float32, shape (n_frames,), or None
+    """
+    from giirs.noise import exclusion_counts
+
+    if method == "eq1":
+        return np.full(n_frames, n_frames, np.float32)
+    if method == "eq4" and n_s is not None:
+        try:
+            return exclusion_counts(int(n_frames), int(n_s)).astype(np.float32)
+        except ValueError:
+            return None
+    return None
+
+
+#: Largest read-back error :func:`scaled_uint16` accepts, counts (the float grid's too).
+MAX_ERROR: float = 2.0**-11
+
+
+def scaled_uint16(cube: np.ndarray, scale: np.ndarray, tol: float = MAX_ERROR
+                  ) -> np.ndarray | None:
+    """``rint(cube_i * scale_i)`` as uint16 when that holds the cube within ``tol``, else None.
+
+    The check uses exactly what the reader computes, ``float32(k) / float32(scale_i)``, so a
+    returned cube reads back within ``tol`` (the Eq. 4 mask reads back bit-exact). None when a
+    value is negative, NaN, or beyond 65535 / scale_i, or when the cube is not such a ratio.
+
+    Parameters
+    ----------
+    cube : ndarray, shape (C, H, W)
+    scale : ndarray, shape (C,)
+        Positive integers (as float32), one per frame.
+    tol : float
+
+    Returns
+    -------
+    ndarray of uint16 or None
+    """
+    cube = np.asarray(cube)
+    scale = np.asarray(scale, np.float32).reshape(-1)
+    if cube.ndim != 3 or scale.size != cube.shape[0] or cube.dtype.kind != "f":
+        return None
+    out = np.empty(cube.shape, np.uint16)
+    # Frame by frame, so that every pass runs on ~340 kB held in cache: on whole cubes the
+    # same passes cost ~3x more (each one streams 8 MB through memory). There is no range
+    # test: a negative, NaN or too large value casts to some wrong uint16 (hence errstate),
+    # which the final comparison of the decoded frame with the cube rejects.
+    k = np.empty(cube.shape[1:], np.float32)
+    with np.errstate(invalid="ignore", over="ignore"):
+        for i, s in enumerate(scale):
+            frame = cube[i]
+            np.multiply(frame, s, out=k, casting="same_kind")
+            np.rint(k, out=k)
+            out[i] = k
+            np.divide(out[i], s, out=k, dtype=np.float32)  # the reader's decoding
+            np.subtract(k, frame, out=k, casting="same_kind")
+            if not max(-float(k.min()), float(k.max())) <= tol:  # False for NaN
+                return None
     return out
 
 
@@ -661,7 +810,9 @@ class RerunRecorder:
         writer.logs(self._messages)
         writer.summary(record, features, self.policy)
         self.path = self._close(writer)
+        del writer
         self._reset()
+        _reap_streams()
 
     def _replay_full(self, record: dict[str, Any]) -> Path:
         """Run the pipeline again with a ``full`` recorder that keeps this run's record."""
@@ -684,12 +835,14 @@ class RerunRecorder:
 
         self.out_dir.mkdir(parents=True, exist_ok=True)
         tmp = tmp_path_for(self.out_dir, self.seq_id)
-        rec = rr.RecordingStream("giirs", recording_id=self.seq_id)
+        rec = rr.RecordingStream(APPLICATION_ID, recording_id=self.seq_id)
         rec.set_log_time_enabled(False)  # deterministic content, smaller files
         target = getattr(self._seq, "target_xy", None)
         target = None if target is None else (float(target[0]), float(target[1]))
-        use = self.blueprint and with_blueprint
-        rec.save(tmp, default_blueprint=default_blueprint(target) if use else None)
+        if self.blueprint and with_blueprint:
+            _save_with_blueprint(rec, tmp, default_blueprint(target))
+        else:
+            rec.save(tmp)
         rec.send_recording_name(self.seq_id)
         rec.send_property("sequence", rr.AnyValues(**self._props))
         return _Writer(rec, self._times)

@@ -1,0 +1,73 @@
+"""Robust statistics of the detector and the fits: medians and the MAD standard deviation.
+
+They run a few dozen times per sequence on arrays of 20 to 10 000 values, where ``np.median``
+is slow twice over: its checks cost ~15 us per call, and for an even count it partitions at
+two ranks, which on data with many ties (integer counts and their Eq. 4 means) took 50 us
+instead of 7 us for 6 000 values. Here one ``np.partition`` at the middle rank does it, the
+lower middle value of an even count being the largest of the first half. Inputs are finite.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["median", "row_medians", "mad_sigma"]
+
+#: Ratio of the standard deviation to the median absolute deviation of a normal distribution.
+MAD_TO_SIGMA = 1.4826
+
+
+def median(values: np.ndarray) -> float:
+    """Median of all values (the same number as ``np.median`` for finite data).
+
+    Parameters
+    ----------
+    values : ndarray
+        Any shape, finite, at least one value.
+
+    Returns
+    -------
+    float
+    """
+    v = np.ravel(values)
+    k = v.size // 2
+    part = np.partition(v, k)
+    if v.size % 2:
+        return float(part[k])
+    return 0.5 * (float(part[:k].max()) + float(part[k]))
+
+
+def row_medians(values: np.ndarray) -> np.ndarray:
+    """Median of each row of a 2-D array (``np.median(values, axis=1)`` for finite data).
+
+    Parameters
+    ----------
+    values : ndarray, shape (n, m), m >= 1
+
+    Returns
+    -------
+    ndarray, shape (n,)
+    """
+    k = values.shape[1] // 2
+    part = np.partition(values, k, axis=1)
+    if values.shape[1] % 2:
+        return part[:, k]
+    return 0.5 * (part[:, :k].max(axis=1) + part[:, k])
+
+
+def mad_sigma(values: np.ndarray) -> float:
+    """Robust standard deviation 1.4826 * median(|v - median(v)|) of all values.
+
+    Parameters
+    ----------
+    values : ndarray
+        Any shape, finite.
+
+    Returns
+    -------
+    float
+        Equal to the standard deviation for normal data; blind to a few outliers (stars,
+        impulse hits) among many values.
+    """
+    v = np.ravel(values)
+    return MAD_TO_SIGMA * median(np.abs(v - median(v)))
