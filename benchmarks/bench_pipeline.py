@@ -4,12 +4,12 @@ Scenes: a bright (M = 4) and a faint (M = 7) single star, a two-star field and a
 all at sigma_n = 6 with the default fixed noise. For each, the median time per sequence of every
 stage called directly (Eq. 4 masks, Eq. 5, Eq. 6-7, Eq. 8, the stack detector, the line
 detector, COM + LSF of the tracks, the PSF fit), of the whole pipeline (default and paper
-configurations) and of one plain pass over the cube (``frames.sum()``), these three taking
-turns in the same run, and the PSF-fit time per star. ``frames.sum()`` is also timed back to
-back ("repeated", the cube staying in cache). "COM + LSF" is measured from scratch; in the
-pipeline the stack detector's checks hand their Eq. 4 region and centres of mass on. Goals
-printed beside: default pipeline <= 10 ms median and <= 10 x frames.sum(); PSF fit <= 10 ms
-per star.
+configurations) and of one plain pass over the cube (``frames.sum()``), this one and the
+default pipeline taking turns in the same run, and the PSF-fit time per star.
+``frames.sum()`` is also timed back to back ("repeated", the cube staying in cache).
+"COM + LSF" is measured from scratch; in the pipeline the stack detector's checks hand their
+Eq. 4 region and centres of mass on. Goals printed beside: default pipeline <= 10 ms median
+and <= 10 x frames.sum(); PSF fit <= 10 ms per star.
 
 Run: ``python benchmarks/bench_pipeline.py [--repeat N]``. One core, one BLAS thread.
 """
@@ -152,10 +152,12 @@ def bench_scene(seq, repeat: int) -> dict[str, float]:
         "COM + LSF (ROI)": median_ms(com_lsf, repeat),
         "PSF fit": median_ms(psf, repeat) if seeds else float("nan"),
     }
+    # The paper's pipeline apart: its full-frame cubes (tens of MB freed and allocated again
+    # per call) would leave the allocator and the caches in a state that no run of the default
+    # pipeline meets.
     out |= interleaved_ms({"frames.sum()": lambda: frames.sum(),
-                           "pipeline (default)": lambda: process(seq),
-                           "pipeline (paper)": lambda: process(seq, PipelineConfig.paper())},
-                          repeat)
+                           "pipeline (default)": lambda: process(seq)}, repeat)
+    out["pipeline (paper)"] = median_ms(lambda: process(seq, PipelineConfig.paper()), repeat)
     n_fit = len(seeds)
     out["stars fitted"] = float(n_fit)
     out["PSF fit per star"] = out["PSF fit"] / n_fit if n_fit else float("nan")

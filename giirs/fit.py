@@ -487,9 +487,10 @@ def _gauss_newton(model: _TrackModel, p: np.ndarray, config: PsfFitConfig
     """Minimise the variable-projection residuals over the four trajectory parameters.
 
     Plain Gauss-Newton steps (halved while they raise the sum of squares) from a seed that is
-    already within a fraction of a pixel: 3-4 evaluations where ``least_squares`` needs about
-    nine, and its own set-up costs as much again, in the hot loop of the pipeline. The stopping
-    rule is statistical (``config.step_tolerance``); MINPACK's Levenberg-Marquardt
+    already within a fraction of a pixel: 2-4 evaluations of residuals and Jacobian on the
+    simulator's tracks, where ``least_squares(method="lm")`` took 5 residual and 4 Jacobian
+    evaluations plus its own set-up (whole fit 2.1 ms against 1.4 ms per star, same model).
+    The stopping rule is statistical (``config.step_tolerance``); MINPACK's Levenberg-Marquardt
     (``least_squares(method="lm")``) takes over when the steps fail, e.g. from a poor seed.
 
     Returns

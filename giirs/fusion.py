@@ -66,10 +66,12 @@ def comoving_stack(
     coverage : ndarray, shape (N_x + 2 pad,), int
         Number of frames that contributed to each row of the stack.
     """
-    n_x = frames.shape[1]
+    n, n_x = frames.shape[:2]
     shifts = frame_shifts(times, velocity, t_ref)
-    # Integer frames are summed exactly in int32 (three times faster than into float32).
-    exact = frames.dtype.kind in "iu" and frames.dtype.itemsize <= 2
+    # Integer frames are summed exactly in int32 (three times faster than into float32), and
+    # the Eq. 1 mean taken off as C * stack - sum_s c_s shift_s(total), exact while that fits.
+    exact = (frames.dtype.kind in "iu" and frames.dtype.itemsize <= 2
+             and n * n * (1 << 16) < (1 << 31))
     acc = np.int32 if exact else np.float32
     stack = np.zeros((n_x + 2 * pad, frames.shape[2]), dtype=acc)
     coverage = np.zeros(n_x + 2 * pad, dtype=int)
@@ -78,21 +80,34 @@ def comoving_stack(
         # destination rows r with source row r - pad + s inside the detector
         return max(0, pad - s), min(n_x + 2 * pad, n_x + pad - s)
 
-    for i, s in enumerate(shifts):
-        lo, hi = rows(int(s))
+    for i, s in enumerate(shifts.tolist()):
+        lo, hi = rows(s)
         if lo >= hi:
             continue
         src = lo - pad + s
         np.add(stack[lo:hi], frames[i, src : src + hi - lo], out=stack[lo:hi], casting="unsafe")
         coverage[lo:hi] += 1
+    values, counts = np.unique(shifts, return_counts=True)
+    shift_counts = list(zip(values.tolist(), counts.tolist(), strict=True))
+    if subtract_mean and exact:
+        total = frames.sum(axis=0, dtype=np.int32)
+        stack *= n
+        part = np.empty_like(total)
+        for s, c in shift_counts:
+            lo, hi = rows(s)
+            if lo < hi:
+                src = lo - pad + s
+                np.multiply(total[src : src + hi - lo], c, out=part[: hi - lo])
+                stack[lo:hi] -= part[: hi - lo]
+        stack = stack.astype(np.float32)
+        stack *= np.float32(1.0 / n)
+        return stack, coverage
     stack = stack.astype(np.float32, copy=False)
     if subtract_mean:
-        total = frames.sum(axis=0, dtype=acc)
-        background = total.astype(np.float32) / np.float32(frames.shape[0])
+        background = frames.sum(axis=0, dtype=np.float32) / np.float32(n)
     if background is not None:
-        values, counts = np.unique(shifts, return_counts=True)
-        for s, c in zip(values, counts, strict=True):
-            lo, hi = rows(int(s))
+        for s, c in shift_counts:
+            lo, hi = rows(s)
             if lo < hi:
                 src = lo - pad + s
                 stack[lo:hi] -= np.float32(c) * background[src : src + hi - lo]
