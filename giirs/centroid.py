@@ -83,11 +83,13 @@ def track_com(
     x_pred = np.asarray(x_pred, dtype=float)
     y_pred = np.asarray(y_pred, dtype=float)
     known = np.isfinite(x_pred) & np.isfinite(y_pred)
-    i = np.where(known, np.floor(np.nan_to_num(x_pred) + 0.5), -10 * pad).astype(int)
-    j = np.where(known, np.floor(np.nan_to_num(y_pred) + 0.5), -10 * pad).astype(int)
+    # np.where, np.minimum/maximum rather than nan_to_num and clip: their Python-level checks
+    # cost more than the arithmetic on 24 values
+    i = np.floor(np.where(known, x_pred, -10 * pad) + 0.5).astype(int)
+    j = np.floor(np.where(known, y_pred, -10 * pad) + 0.5).astype(int)
     inside = known & (i >= -search) & (i < n_x + search) & (j >= -search) & (j < n_y + search)
-    i = np.clip(i, -search, n_x - 1 + search) + pad
-    j = np.clip(j, -search, n_y - 1 + search) + pad
+    i = np.minimum(np.maximum(i, -search), n_x - 1 + search) + pad
+    j = np.minimum(np.maximum(j, -search), n_y - 1 + search) + pad
     k = np.arange(n)[:, None, None]
     s = np.arange(-search, search + 1)
     wi = i[:, None, None] + s[None, :, None]

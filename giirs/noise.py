@@ -73,6 +73,8 @@ def exclusion_masks(frames: np.ndarray, n_s: int) -> np.ndarray:
     n = frames.shape[0]
     counts = exclusion_counts(n, n_s)
     data = frames.astype(np.float32, copy=False)
+    if data[0].size <= _SMALL_FRAME_PIXELS:
+        return _exclusion_masks_small(data, n_s, counts)
     total = data.sum(axis=0, dtype=np.float32)
     masks = np.empty(data.shape, dtype=np.float32)
     window = data[: min(n_s, n - 1) + 1].sum(axis=0, dtype=np.float32)  # frames 0..N^s
@@ -85,6 +87,30 @@ def exclusion_masks(frames: np.ndarray, n_s: int) -> np.ndarray:
         if i - n_s >= 0:
             window -= data[i - n_s]
     return masks
+
+
+#: Frames up to this many pixels (a track's region of interest) take the vectorised path.
+_SMALL_FRAME_PIXELS = 4096
+
+
+def _exclusion_masks_small(data: np.ndarray, n_s: int, counts: np.ndarray) -> np.ndarray:
+    """Eq. 4 for small frames: window sums from one cumulative sum over the frames.
+
+    The same O(C x pixels) arithmetic as the running window of :func:`exclusion_masks` in a
+    handful of array operations instead of four per frame, which is what a track's region of
+    interest costs (the Python loop, not the pixels). Integer counts are summed exactly in
+    float32 either way (below 2**24), so both paths give the same masks for integer frames.
+    """
+    n = data.shape[0]
+    flat = data.reshape(n, -1)
+    cumulative = np.zeros((n + 1, flat.shape[1]), dtype=np.float32)
+    np.cumsum(flat, axis=0, out=cumulative[1:])
+    idx = np.arange(n)
+    lo = np.maximum(idx - n_s, 0)
+    hi = np.minimum(idx + n_s, n - 1) + 1
+    masks = cumulative[n] - (cumulative[hi] - cumulative[lo])
+    masks /= counts[:, None].astype(np.float32)
+    return masks.reshape(data.shape)
 
 
 def remove_fixed_noise(

@@ -362,15 +362,15 @@ def _frame_flux(
     """
     n, h, w = cube.shape
     known = np.isfinite(x) & np.isfinite(y)
-    i = np.floor(np.nan_to_num(x) + 0.5).astype(int) - roi.r0
-    j = np.floor(np.nan_to_num(y) + 0.5).astype(int) - roi.c0
+    i = np.floor(np.where(known, x, 0.0) + 0.5).astype(int) - roi.r0
+    j = np.floor(np.where(known, y, 0.0) + 0.5).astype(int) - roi.c0
     ok = known & (i >= 0) & (i < h) & (j >= 0) & (j < w)
     pad = 3
     padded = np.full((n, h + 2 * pad, w + 2 * pad), np.nan, dtype=np.result_type(cube, np.float32))
     padded[:, pad : pad + h, pad : pad + w] = cube
     off = np.arange(-pad, pad + 1)
-    ii = np.clip(i, 0, h - 1)[:, None, None] + pad + off[None, :, None]
-    jj = np.clip(j, 0, w - 1)[:, None, None] + pad + off[None, None, :]
+    ii = np.minimum(np.maximum(i, 0), h - 1)[:, None, None] + pad + off[None, :, None]
+    jj = np.minimum(np.maximum(j, 0), w - 1)[:, None, None] + pad + off[None, None, :]
     box = padded[np.arange(n)[:, None, None], ii, jj].astype(float)  # (C, 7, 7)
     if local_background:
         ring = box.reshape(n, -1)[:, _RING.ravel()]
@@ -382,7 +382,8 @@ def _frame_flux(
         dx, dy = np.indices((7, 7)) - 3
         box = box - (coef[:, 0, None, None] + coef[:, 1, None, None] * dx
                      + coef[:, 2, None, None] * dy)
-    flux = np.nansum(box[:, pad - 1 : pad + 2, pad - 1 : pad + 2] * _WEIGHTS, axis=(1, 2))
+    core = box[:, pad - 1 : pad + 2, pad - 1 : pad + 2]
+    flux = np.einsum("kij,ij->k", np.where(np.isnan(core), 0.0, core), _WEIGHTS)  # nansum
     return np.where(ok, flux, np.nan)
 
 

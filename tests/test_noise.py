@@ -52,3 +52,14 @@ def test_eq5_clips_negative_and_keeps_star():
         50 - 50 / 24, rel=1e-6)
     unclipped = remove_fixed_noise(frames, masks, clip=False)
     assert unclipped.min() < 0  # frames far from 10 see the star in their mask
+
+
+def test_eq4_small_frames_path_equals_the_running_window(monkeypatch):
+    # Regions of interest take a vectorised cumulative-sum path; integer counts must come out
+    # bit-identical to the running window used for whole frames.
+    from giirs import noise
+
+    cube = np.random.default_rng(3).integers(0, 4096, size=(24, 22, 12)).astype(np.uint16)
+    small = exclusion_masks(cube, 5)
+    monkeypatch.setattr(noise, "_SMALL_FRAME_PIXELS", 0)
+    np.testing.assert_array_equal(small, exclusion_masks(cube, 5))
