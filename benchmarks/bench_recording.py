@@ -32,6 +32,10 @@ from typing import Any
 
 import numpy as np
 
+# The memory-sink variant drops the in-memory data of ok sequences on purpose (that is the
+# design it measures); Rerun's warning about it would fill the output otherwise.
+os.environ.setdefault("RUST_LOG", "error")
+
 
 def _sequences(n: int) -> list[Any]:
     """``n`` simulated single-star sequences (different noise), with distinct ids."""
