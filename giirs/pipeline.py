@@ -417,7 +417,7 @@ def _run(sequence: Sequence, config: PipelineConfig, recorder: Recorder) -> Sequ
     if config.saturation is not None and frames.dtype.kind in "iu" and (
         frames.max() >= config.saturation
     ):
-        saturated = float(np.mean(frames >= config.saturation))
+        saturated = np.count_nonzero(frames >= config.saturation) / frames.size
         recorder.log(f"{100 * saturated:.3f} % of pixel samples saturated", level="WARN")
 
     denoised = unclipped = segmented = None

@@ -375,10 +375,19 @@ def _frame_flux(
     if local_background:
         ring = box.reshape(n, -1)[:, _RING.ravel()]
         good = np.isfinite(ring)
+        # A plane per frame over the ring pixels inside the detector, all frames at once: the
+        # normal equations X^T W_k X c_k = X^T W_k r_k with W_k the frame's 0/1 pixel weights,
+        # solved together (by pseudo-inverse if some frame's pixels leave a degenerate system:
+        # the minimum-norm least-squares solution, as lstsq would give).
+        weight = good.astype(float)
+        normal = np.einsum("kp,pi,pj->kij", weight, _RING_XY, _RING_XY)
+        rhs = np.where(good, ring, 0.0) @ _RING_XY
         coef = np.zeros((n, 3))
-        for k in range(n):  # a plane per frame over the ring pixels inside the detector
-            if good[k].sum() >= 6:
-                coef[k] = np.linalg.lstsq(_RING_XY[good[k]], ring[k, good[k]], rcond=None)[0]
+        enough = good.sum(axis=1) >= 6
+        try:
+            coef[enough] = np.linalg.solve(normal[enough], rhs[enough][..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            coef[enough] = np.einsum("kij,kj->ki", np.linalg.pinv(normal[enough]), rhs[enough])
         dx, dy = np.indices((7, 7)) - 3
         box = box - (coef[:, 0, None, None] + coef[:, 1, None, None] * dx
                      + coef[:, 2, None, None] * dy)
