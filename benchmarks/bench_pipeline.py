@@ -9,7 +9,8 @@ default pipeline taking turns in the same run, and the PSF-fit time per star.
 ``frames.sum()`` is also timed back to back ("repeated", the cube staying in cache).
 "COM + LSF" is measured from scratch; in the pipeline the stack detector's checks hand their
 Eq. 4 region and centres of mass on. Goals printed beside: default pipeline <= 10 ms median
-and <= 10 x frames.sum(); PSF fit <= 10 ms per star.
+and <= 10 x frames.sum(); PSF fit <= 10 ms per star. Last, the default pipeline over a
+simulated day of 48 sequences (median, 90th percentile and slowest: the midnight ones).
 
 Run: ``python benchmarks/bench_pipeline.py [--repeat N]``. One core, one BLAS thread.
 """
@@ -164,6 +165,24 @@ def bench_scene(seq, repeat: int) -> dict[str, float]:
     return out
 
 
+def bench_day(repeat: int) -> dict[str, float]:
+    """A simulated day (``giirs simulate --day``: 48 sequences, stray light 22:00-02:00):
+    per-sequence medians of the default pipeline and of frames.sum(), taking turns."""
+    from giirs.simulate import PresetOptions, day_sequences
+
+    per_seq, sums, ratios = [], [], []
+    for seq, _ in day_sequences(PresetOptions(seed=0)):
+        t = interleaved_ms({"frames.sum()": lambda s=seq: s.frames.sum(),
+                            "pipeline": lambda s=seq: process(s)}, repeat)
+        per_seq.append(t["pipeline"])
+        sums.append(t["frames.sum()"])
+        ratios.append(t["pipeline"] / t["frames.sum()"])
+    p = np.asarray(per_seq)
+    return {"sequences": float(p.size), "median": float(np.median(p)),
+            "90th percentile": float(np.percentile(p, 90)), "slowest": float(p.max()),
+            "median ratio": float(np.median(ratios)), "slowest ratio": float(max(ratios))}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=21, help="timed calls per figure")
@@ -203,6 +222,14 @@ def main(argv: list[str] | None = None) -> int:
     if psf:
         print(f"goal: PSF fit <= {GOAL_PSF_MS:g} ms per star: worst {max(psf):.2f} ms -> "
               f"{'met' if max(psf) <= GOAL_PSF_MS else 'NOT met'}")
+    day = bench_day(max(3, args.repeat // 4))
+    print()
+    print(f"a simulated day ({day['sequences']:.0f} sequences, one every 30 min, stray light "
+          "22:00-02:00), default pipeline per sequence:")
+    print(f"  median {day['median']:.2f} ms ({day['median ratio']:.1f} x frames.sum()), 90th "
+          f"percentile {day['90th percentile']:.2f} ms, slowest {day['slowest']:.2f} ms "
+          f"({day['slowest ratio']:.1f} x; stray light makes up to "
+          f"{DetectionConfig().max_candidates} candidates to check)")
     return 0
 
 
