@@ -186,3 +186,12 @@ def test_reproduce_all_writes_one_results_file(tmp_path, monkeypatch):
     for name in rp.REGISTRY:
         assert f"Title {name}" in text
         assert (tmp_path / f"{name}.csv").exists()
+
+
+def test_paper_columns_pick_the_run_columns_or_none():
+    from giirs.reproduce.common import paper_columns
+
+    table = {"lsf": {"eps_o": (0.1, 0.2, 0.3)}}
+    picked = paper_columns({4.0: [], 0.0: []}, (0.0, 2.0, 4.0), table)
+    assert picked == {"lsf": {"eps_o": [0.3, 0.1]}}
+    assert paper_columns({1.0: []}, (0.0, 2.0, 4.0), table) == {}  # a grid of our own

@@ -40,8 +40,9 @@ import functools
 import hashlib
 import os
 import pickle
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -399,6 +400,22 @@ def crlb_summary(records: Sequence[SceneRecord]) -> CentroidErrors:
     s = np.concatenate([r.crlb for r in records]) if records else np.zeros((0, 2))
     s = s[np.all(np.isfinite(s), axis=1)]
     return crlb_errors(s[:, 0], s[:, 1])
+
+
+def paper_columns(groups: Mapping[float, Any], axis: Sequence[float],
+                  table: Mapping[str, Mapping[str, Sequence[float]]]
+                  ) -> dict[str, dict[str, list[float]]]:
+    """The paper's figures for the columns of a run: ``table[method][metric]`` indexed by
+    ``axis`` (e.g. the paper's sigma_n values), picked at the group keys of the run.
+
+    Returns an empty dict when some group is not a column of the paper (a custom grid): the
+    tables then show our figures only.
+    """
+    if not set(groups) <= set(axis):
+        return {}
+    pos = [list(axis).index(key) for key in groups]
+    return {method: {metric: [values[p] for p in pos] for metric, values in metrics.items()}
+            for method, metrics in table.items()}
 
 
 def group_records(records: Sequence[SceneRecord], field: str) -> dict[float, list[SceneRecord]]:

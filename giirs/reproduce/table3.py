@@ -20,6 +20,7 @@ from giirs.reproduce.common import (
     cache_dir_for,
     detection_rows,
     group_records,
+    paper_columns,
     rows_to_frame,
     run_cases,
 )
@@ -73,8 +74,7 @@ def run(
     records = run_cases(cases, methods=DETECTION_METHODS, progress=progress, workers=workers,
                         cache_dir=cache_dir_for(out_dir))
     groups = group_records(records, "sigma_n")
-    paper = {m: {k: [v[int(round(s / 2))] for s in groups] for k, v in d.items()}
-             for m, d in PAPER_TABLE3.items()} if set(groups) <= set(PAPER_SIGMAS) else {}
+    paper = paper_columns(groups, PAPER_SIGMAS, PAPER_TABLE3)
     rows = detection_rows(groups, DETECTION_METHODS, paper, lambda s: f"sigma_n = {s:g}")
     table = rows_to_frame(rows)
     n_y = len(PAPER_Y_FRACS[::step])

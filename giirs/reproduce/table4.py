@@ -14,6 +14,7 @@ from giirs.reproduce.common import (
     cache_dir_for,
     detection_rows,
     group_records,
+    paper_columns,
     rows_to_frame,
     run_cases,
 )
@@ -61,11 +62,7 @@ def run(
     records = run_cases(cases, methods=DETECTION_METHODS, progress=progress, workers=workers,
                         cache_dir=cache_dir_for(out_dir))
     groups = group_records(records, "magnitude")
-    paper = {}
-    if set(groups) <= set(PAPER_MAGNITUDES):
-        pos = [PAPER_MAGNITUDES.index(m) for m in groups]
-        paper = {m: {k: [v[p] for p in pos] for k, v in d.items()}
-                 for m, d in PAPER_TABLE4.items()}
+    paper = paper_columns(groups, PAPER_MAGNITUDES, PAPER_TABLE4)
     rows = detection_rows(groups, DETECTION_METHODS, paper, lambda m: f"mag = {m:.1f}")
     table = rows_to_frame(rows)
     n_y = len(PAPER_Y_FRACS[::step])

@@ -25,6 +25,7 @@ from giirs.reproduce.common import (
     cache_dir_for,
     centroid_rows,
     group_records,
+    paper_columns,
     rows_to_frame,
     run_cases,
 )
@@ -103,11 +104,7 @@ def run(
     records = run_cases(cases, methods=CENTROID_METHODS, progress=progress, workers=workers,
                         cache_dir=cache_dir_for(out_dir))
     groups = group_records(records, "sigma_n")
-    paper = {}
-    if set(groups) <= set(PAPER_SIGMAS):
-        pos = [PAPER_SIGMAS.index(s) for s in groups]
-        paper = {e: {k: [v[p] for p in pos] for k, v in d.items()}
-                 for e, d in PAPER_TABLE6.items()}
+    paper = paper_columns(groups, PAPER_SIGMAS, PAPER_TABLE6)
     table = rows_to_frame(centroid_rows(groups, paper, lambda s: f"sigma_n = {s:g}"))
     what = "the full grid" if full else f"{per_cell} random y phase(s) per (M, sigma_n) cell"
     notes = (f"{len(cases)} sequences ({what}; magnitudes {magnitudes[0]}..{magnitudes[-1]} "

@@ -13,6 +13,7 @@ from giirs.reproduce.common import (
     cache_dir_for,
     centroid_rows,
     group_records,
+    paper_columns,
     rows_to_frame,
     run_cases,
 )
@@ -48,11 +49,7 @@ def run(
     records = run_cases(cases, methods=CENTROID_METHODS, progress=progress, workers=workers,
                         cache_dir=cache_dir_for(out_dir))
     groups = group_records(records, "magnitude")
-    paper = {}
-    if set(groups) <= set(PAPER_MAGNITUDES):
-        pos = [PAPER_MAGNITUDES.index(m) for m in groups]
-        paper = {e: {k: [v[p] for p in pos] for k, v in d.items()}
-                 for e, d in PAPER_TABLE7.items()}
+    paper = paper_columns(groups, PAPER_MAGNITUDES, PAPER_TABLE7)
     table = rows_to_frame(centroid_rows(groups, paper, lambda m: f"mag = {m:.1f}"))
     what = "the full grid" if full else f"{per_cell} random y phase(s) per (M, sigma_n) cell"
     notes = (f"{len(cases)} sequences ({what}; sigma_n {sigmas[0]:g}..{sigmas[-1]:g} pooled per "
