@@ -344,6 +344,8 @@ _RING = np.ones((7, 7), bool)
 _RING[2:5, 2:5] = False
 _RING_XY = np.stack([np.ones(40), *(np.indices((7, 7)).reshape(2, -1)[:, _RING.ravel()] - 3)],
                     axis=1)  # design (1, dx, dy) of a plane over the ring pixels
+_RING_XX = np.einsum("pi,pj->pij", _RING_XY, _RING_XY).reshape(40, 9)  # per-pixel X^T X terms
+_RING_NORMAL_INV = np.linalg.inv(_RING_XY.T @ _RING_XY)  # symmetric: rhs @ it solves
 _WEIGHTS = np.outer(_BINOMIAL, _BINOMIAL).astype(float)  # the stack's smoothing kernel
 
 
@@ -376,18 +378,21 @@ def _frame_flux(
         ring = box.reshape(n, -1)[:, _RING.ravel()]
         good = np.isfinite(ring)
         # A plane per frame over the ring pixels inside the detector, all frames at once: the
-        # normal equations X^T W_k X c_k = X^T W_k r_k with W_k the frame's 0/1 pixel weights,
-        # solved together (by pseudo-inverse if some frame's pixels leave a degenerate system:
-        # the minimum-norm least-squares solution, as lstsq would give).
-        weight = good.astype(float)
-        normal = np.einsum("kp,pi,pj->kij", weight, _RING_XY, _RING_XY)
+        # normal equations X^T W_k X c_k = X^T W_k r_k with W_k the frame's 0/1 pixel weights.
+        # A whole ring shares one matrix; rings cut by the detector edge are solved together
+        # (by pseudo-inverse if the pixels left make the system degenerate: the minimum-norm
+        # least-squares solution, as lstsq would give); fewer than 6 pixels: no plane.
         rhs = np.where(good, ring, 0.0) @ _RING_XY
-        coef = np.zeros((n, 3))
-        enough = good.sum(axis=1) >= 6
-        try:
-            coef[enough] = np.linalg.solve(normal[enough], rhs[enough][..., None])[..., 0]
-        except np.linalg.LinAlgError:
-            coef[enough] = np.einsum("kij,kj->ki", np.linalg.pinv(normal[enough]), rhs[enough])
+        coef = rhs @ _RING_NORMAL_INV
+        cut = ~good.all(axis=1)
+        if cut.any():
+            part = cut & (good.sum(axis=1) >= 6)
+            normal = (good[part].astype(float) @ _RING_XX).reshape(-1, 3, 3)
+            coef[cut] = 0.0
+            try:
+                coef[part] = np.linalg.solve(normal, rhs[part][..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                coef[part] = np.einsum("kij,kj->ki", np.linalg.pinv(normal), rhs[part])
         dx, dy = np.indices((7, 7)) - 3
         box = box - (coef[:, 0, None, None] + coef[:, 1, None, None] * dx
                      + coef[:, 2, None, None] * dy)
