@@ -31,11 +31,10 @@ from collections.abc import Callable  # noqa: E402
 import numpy as np  # noqa: E402
 
 from giirs import instrument  # noqa: E402
-from giirs.centroid import correct_com_phase  # noqa: E402
 from giirs.fit import PsfFitConfig, fit_track_psf  # noqa: E402
 from giirs.fusion import fuse  # noqa: E402
 from giirs.noise import exclusion_masks, remove_fixed_noise  # noqa: E402
-from giirs.pipeline import PipelineConfig, measure_track, process  # noqa: E402
+from giirs.pipeline import PipelineConfig, measure_track, process, psf_seed  # noqa: E402
 from giirs.segment import segment, segmentation_thresholds  # noqa: E402
 from giirs.simulate import PixelStar, multi_star_scene  # noqa: E402
 from giirs.simulate.subsets import single_star_x0  # noqa: E402
@@ -129,7 +128,7 @@ def bench_scene(seq, repeat: int) -> dict[str, float]:
 
     # The PSF fit as the pipeline runs it: seeded by the line fit with the y phase corrected.
     psf_config = PsfFitConfig(exposure=1.0 / seq.frame_rate)
-    seeds = [(dataclasses.replace(m.lsf, y0=float(correct_com_phase(m.lsf.y0, 0.3))), m.visible,
+    seeds = [(psf_seed(m.lsf, psf_config), m.visible,
               roi_for_track(*m.candidate.positions(times), frames.shape[1:],
                             margin=TRACK_MARGIN_PX))
              for m in com_lsf() if m.lsf is not None]

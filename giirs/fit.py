@@ -234,9 +234,9 @@ def fit_track_psf(
     data I_i - mean_k I_k (the Eq. 1 residual) with the centred model; A and b then enter
     linearly and are solved exactly (variable projection), and the four trajectory parameters
     are found by Gauss-Newton iterations with Kaufman's Jacobian (``scipy.optimize.least_squares``
-    takes over if they do not converge). Unlike a fit to Eq. 4/5
-    frames, this model is exact: the masks of Eq. 4 contain the star's energy from the frames
-    beyond N^s, which would bias a plain PSF fit by a few thousandths of a pixel at high SNR.
+    takes over if they do not converge). Unlike a fit to Eq. 4/5 frames, this model is exact:
+    the masks of Eq. 4 contain the star's energy from the frames beyond N^s, which would bias
+    a plain PSF fit by a few thousandths of a pixel at high SNR.
 
     Parameters
     ----------

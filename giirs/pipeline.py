@@ -48,7 +48,7 @@ from giirs.trajectory import (
     roi_for_track,
 )
 
-__all__ = ["PipelineConfig", "process", "StarMeasurement", "measure_track"]
+__all__ = ["PipelineConfig", "process", "StarMeasurement", "measure_track", "psf_seed"]
 
 DETECTORS = ("stack", "line")
 REFINEMENTS = ("psf", "lsf")
@@ -165,25 +165,23 @@ def measure_track(
     shape = frames.shape[1:]
     x_pred, y_pred = candidate.positions(times)
     roi = roi_for_track(x_pred, y_pred, shape, margin=TRACK_MARGIN_PX)
+    # The detector's own region, centres and line fit stand in only where the measurement
+    # would compute exactly those: no full-frame cubes given, the same Eq. 4 region.
     evidence = candidate.evidence
-    if (evidence is None or unclipped is not None or config.noise_mask != "eq4"
-            or evidence.roi != roi):
+    if evidence is not None and (unclipped is not None or denoised is not None
+                                 or segmented is not None or config.noise_mask != "eq4"
+                                 or evidence.roi != roi):
         evidence = None
-    if evidence is not None:
-        diff = evidence.unclipped
-    elif unclipped is None:
-        raw = roi.cut(frames)
-        if config.noise_mask == "eq4":
-            masks = exclusion_masks(raw, n_s)
-        else:
-            masks = global_mask(raw)
-        diff = remove_fixed_noise(raw, masks, clip=False)
-    else:
-        diff = roi.cut(unclipped)
     visible = (x_pred >= -0.5) & (x_pred < shape[0] - 0.5)
-    if evidence is not None and denoised is None:
+    if evidence is not None:
         xc, yc, flux = evidence.com
     else:
+        if unclipped is not None:
+            diff = roi.cut(unclipped)
+        else:
+            raw = roi.cut(frames)
+            masks = exclusion_masks(raw, n_s) if config.noise_mask == "eq4" else global_mask(raw)
+            diff = remove_fixed_noise(raw, masks, clip=False)
         clipped = np.maximum(diff, 0.0) if denoised is None else roi.cut(denoised)
         xc, yc, flux = track_com(clipped, x_pred - roi.r0, y_pred - roi.c0)
     xc, yc = xc + roi.r0, yc + roi.c0  # new arrays: the evidence stays untouched
@@ -203,7 +201,7 @@ def measure_track(
     else:
         detected = visible.copy()
     lsf: LineFit | None
-    if evidence is not None and denoised is None and evidence.line is not None and visible.all():
+    if evidence is not None and evidence.line is not None and visible.all():
         lsf = evidence.line  # the detector fitted these very centres already
     else:
         try:
@@ -217,11 +215,7 @@ def measure_track(
                        candidate.t_ref, np.zeros(len(times), bool), np.full(len(times), np.nan),
                        np.full(len(times), np.nan), float("nan"))
     else:
-        # Along y the track keeps one sub-pixel phase, so the line fit of the centres of mass
-        # carries their pixel-phase error (up to ~0.1 px); seeding the PSF fit without it
-        # saves it about one Gauss-Newton iteration.
-        seed = dataclasses.replace(lsf, y0=float(correct_com_phase(lsf.y0,
-                                                                   config.psf.sigma_psf)))
+        seed = psf_seed(lsf, config.psf)
     if config.refine == "psf":
         y_c = candidate.y_ref
         below = [0.5 * (y_c + y) for y in neighbours_y if y < y_c]
@@ -247,6 +241,16 @@ def measure_track(
     else:
         x, y = seed.at(times)
     return StarMeasurement(candidate, xc, yc, flux, lsf, psf, x, y, method, visible, detected)
+
+
+def psf_seed(line: LineFit, config: PsfFitConfig) -> LineFit:
+    """The starting trajectory of the PSF fit: the Eq. 13-14 line of the centres of mass with
+    their pixel-phase error along y removed (:func:`giirs.centroid.correct_com_phase`).
+
+    Along y the track keeps one sub-pixel phase, so the line carries the centre of mass's
+    phase error (up to ~0.1 px); without it the fit needs about one Gauss-Newton step less.
+    """
+    return dataclasses.replace(line, y0=float(correct_com_phase(line.y0, config.sigma_psf)))
 
 
 def _star_result(m: StarMeasurement, times: np.ndarray) -> StarResult:

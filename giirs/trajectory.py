@@ -603,10 +603,8 @@ def _check_motion(
     strong = vis & np.isfinite(flux) & (flux > 3.0 * sigma_f) & np.isfinite(xc) & np.isfinite(yc)
     if strong.sum() < 6 or np.ptp(times[strong]) < 0.5 * np.ptp(times):
         return cand, "", com, None  # too faint to measure the motion: the stack test stands
-    if strong.all():
-        fit = fit_track_lsf(times, xc + roi.r0, yc + roi.c0)  # = the measurement's own fit
-    else:
-        fit = fit_track_lsf(times[strong], xc[strong] + roi.r0, yc[strong] + roi.c0)
+    # With every frame strong this is the very fit the measurement makes (same data, t_ref).
+    fit = fit_track_lsf(times[strong], xc[strong] + roi.r0, yc[strong] + roi.c0)
     cand = dataclasses.replace(cand, vx_fit=fit.vx, vy_fit=fit.vy, straightness=fit.rms)
     v = cand.velocity
     if abs(fit.vx / v - 1.0) > config.max_velocity_error:
