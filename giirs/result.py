@@ -21,6 +21,12 @@ STATUSES: tuple[str, ...] = ("ok", "no_star", "not_recognised", "rejected", "err
 
 def _clean(value: Any) -> Any:
     """JSON-safe copy: numpy scalars to Python, NaN/inf to None."""
+    kind = type(value)
+    # Exact built-in types first: a record is ~200 such values and this walk runs per sequence.
+    if kind is float:
+        return value if math.isfinite(value) else None
+    if kind is str or kind is int or kind is bool or value is None:
+        return value
     if isinstance(value, dict):
         return {k: _clean(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -47,7 +53,10 @@ class TrajectoryFit:
         return self.x0 + self.vx * (t - self.t_ref), self.y0 + self.vy * (t - self.t_ref)
 
     def to_dict(self) -> dict[str, float]:
-        return _clean(dataclasses.asdict(self))
+        return _clean(self._fields())
+
+    def _fields(self) -> dict[str, Any]:
+        return {"x0": self.x0, "vx": self.vx, "y0": self.y0, "vy": self.vy, "t_ref": self.t_ref}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,7 +71,11 @@ class FramePosition:
     y_com: float | None
 
     def to_dict(self) -> dict[str, Any]:
-        return _clean(dataclasses.asdict(self))
+        return _clean(self._fields())
+
+    def _fields(self) -> dict[str, Any]:
+        return {"i": self.i, "t": self.t, "x": self.x, "y": self.y, "x_com": self.x_com,
+                "y_com": self.y_com}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,16 +95,20 @@ class StarResult:
     extra: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
+        return _clean(self._fields())
+
+    def _fields(self) -> dict[str, Any]:
+        """The record before cleaning (cleaned once, by the outermost ``to_dict``)."""
         record = {
             "catalog_id": self.catalog_id,
             "magnitude": self.magnitude,
-            "fit": self.fit.to_dict(),
-            "frames": [f.to_dict() for f in self.frames],
+            "fit": self.fit._fields(),
+            "frames": [f._fields() for f in self.frames],
             "residual_rms": self.residual_rms,
             "flux": self.flux,
         }
         record.update(self.extra)
-        return _clean(record)
+        return record
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> StarResult:
@@ -142,7 +159,7 @@ class SequenceResult:
             "status": self.status,
             "reason": self.reason,
             "target": self.target,
-            "stars": [s.to_dict() for s in self.stars],
+            "stars": [s._fields() for s in self.stars],
         }
         record.update(self.extra)
         return _clean(record)

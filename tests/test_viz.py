@@ -18,6 +18,7 @@ from viz.coords import uv_to_xy, xy_to_uv  # noqa: E402
 from viz.readers import recording_paths  # noqa: E402
 from viz.recorder import (  # noqa: E402
     RerunRecorder,
+    _static_chunk,
     compact_exact,
     frame_scale,
     scaled_uint16,
@@ -213,6 +214,44 @@ def test_policy_summary_has_no_frames(tmp_path: Path) -> None:
     assert not RrdReader(rec.path).blueprints()  # nothing to lay out: viewer defaults
 
 
+def test_summary_only_file_holds_what_a_full_file_holds(tmp_path: Path) -> None:
+    # Summary-only files are encoded from ready chunks, full ones through a stream: the
+    # properties, summary key-values and log must come out the same either way.
+    process, config, seq = _pipeline()
+    recs = {p: make_recorder(p, tmp_path / p) for p in ("summary", "full")}
+    results = {p: process(seq, config, recorder=rec) for p, rec in recs.items()}
+    short, full = (open_recording(recs[p].path) for p in ("summary", "full"))
+    assert short.properties() == full.properties()
+    assert short.properties()["seq_id"] == seq.seq_id
+    summary = short.values("summary")
+    assert set(summary) == set(full.values("summary"))
+    assert summary["status"] == results["summary"].status and summary["reason"] == ""
+    assert short.result() == json.loads(results["summary"].to_json())
+    assert short.summary_markdown().splitlines()[0] == full.summary_markdown().splitlines()[0]
+    assert list(short.log().text) == [m for m in full.log().text if m in set(short.log().text)]
+    from rerun.chunk import RrdReader
+
+    entry = RrdReader(recs["summary"].path).recordings()[0]
+    assert (entry.application_id, entry.recording_id) == ("giirs", seq.seq_id)
+
+
+def test_key_value_chunks_are_stored_as_rerun_anyvalues_stores_them() -> None:
+    from rerun.chunk import Chunk
+
+    values = {"status": "ok", "target": 3, "rms": 0.25, "anomalous": False, "n": -1}
+    ours = _static_chunk("summary", {**values, "missing": None}).to_record_batch()
+    theirs = Chunk.from_columns("summary", indexes=[], columns=rr.AnyValues.columns(
+        **{k: [v] for k, v in values.items()})).to_record_batch()
+
+    def columns(batch: Any) -> dict[str, Any]:
+        return {f.name: (str(f.type), batch.column(f.name).to_pylist())
+                for f in batch.schema if f.name in values}
+
+    assert columns(ours) == columns(theirs)
+    assert set(values) <= set(ours.schema.names) and "missing" not in ours.schema.names
+    assert ours.schema.field("status").metadata == theirs.schema.field("status").metadata
+
+
 def test_policy_failures_records_ok_sequences_as_summary(tmp_path: Path) -> None:
     rec = make_recorder("failures", tmp_path)
     drive(rec, simulated_sequence("ok-seq"))
@@ -366,6 +405,19 @@ def test_summarize_folder_gives_one_row_per_recording(tmp_path: Path) -> None:
     assert table.residual_rms.lt(0.3).all()
     assert [p.name for p in recording_paths(tmp_path)] == ["s-a.rrd", "s-b.rrd", "s-c.rrd"]
 
+
+
+def test_summarize_engines_agree_on_streamed_and_encoded_files(tmp_path: Path) -> None:
+    # Rerun's local server (datafusion) must load the summary-only files, which are
+    # encoded without a stream, as well as the streamed full ones.
+    drive(make_recorder("summary", tmp_path), simulated_sequence("e-summary", seed=1))
+    drive(make_recorder("full", tmp_path), simulated_sequence("e-full", seed=2))
+    chunks, server = (summarize(tmp_path, engine=e) for e in ("chunks", "server"))
+    assert chunks.sequence.tolist() == ["e-full", "e-summary"]
+    columns = ["sequence", "status", "recorded", "background", "residual_rms"]
+    pd = pytest.importorskip("pandas")
+    pd.testing.assert_frame_equal(chunks[columns].reset_index(drop=True),
+                                  server[columns].reset_index(drop=True), check_dtype=False)
 
 # -- notebooks ----------------------------------------------------------------------------------
 def _embedded_rrd(html: str) -> bytes:

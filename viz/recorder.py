@@ -32,6 +32,7 @@ Timelines: ``frame`` (sequence index) and ``time`` (seconds, a duration); the lo
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -43,6 +44,7 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 import rerun_bindings as rr_bindings
+from rerun.chunk import Chunk, LazyChunkStream
 
 from viz import features as feat
 from viz.coords import xy_to_uv
@@ -132,7 +134,10 @@ def to_json(value: Any) -> str:
     -------
     str
     """
-    return json.dumps(_jsonable(value), sort_keys=True, allow_nan=False)
+    try:  # plain JSON values (most are) need no walk, and encode the same either way
+        return json.dumps(value, sort_keys=True, allow_nan=False)
+    except (TypeError, ValueError):
+        return json.dumps(_jsonable(value), sort_keys=True, allow_nan=False)
 
 
 def _result_dict(result: Any) -> dict[str, Any]:
@@ -371,26 +376,133 @@ class _Writer:
 
     def logs(self, messages: list[tuple[str, str]]) -> None:
         """Many decisions in one columnar call (used when replaying a buffer)."""
-        if not messages:
-            return
-        n = len(messages)
-        steps = np.arange(self.n_log, self.n_log + n)
-        self.rec.send_columns(
-            "log", indexes=[rr.TimeColumn("step", sequence=steps),
-                            rr.TimeColumn("frame", sequence=np.zeros(n, dtype=np.int64))],
-            columns=rr.TextLog.columns(text=[m for m, _ in messages],
-                                       level=[lvl.upper() for _, lvl in messages]))
-        self.n_log += n
+        chunk = log_chunk(messages, self.n_log)
+        if chunk is not None:
+            rr.send_chunks(chunk, recording=self.rec)
+            self.n_log += len(messages)
 
     def summary(self, record: dict[str, Any], features: dict[str, Any], policy: str) -> None:
         """The result record (markdown + key-values) and the anomaly features, all static."""
-        values = summary_values(record)
-        self.rec.log("summary",
-                     rr.TextDocument(summary_markdown(record, features, values),
-                                     media_type=rr.MediaType.MARKDOWN),
-                     rr.AnyValues(**values), static=True)
-        self.rec.log("summary/features",
-                     rr.AnyValues(**_jsonable({**features, "policy": policy})), static=True)
+        rr.send_chunks(summary_chunks(record, features, policy), recording=self.rec)
+
+
+#: Arrow types of the key-value components, as ``rr.AnyValues`` infers them.
+_VALUE_TYPES = {bool: pa.list_(pa.bool_()), int: pa.list_(pa.int64()),
+                float: pa.list_(pa.float64()), str: pa.list_(pa.string())}
+_TEXT = pa.list_(pa.string())
+_INT64 = pa.int64()
+
+
+def _static_chunk(entity: str, values: dict[str, Any],
+                  components: dict[Any, pa.Array] | None = None) -> Chunk:
+    """One static row at ``entity``: key-values stored as ``rr.AnyValues`` stores them.
+
+    Built straight from Arrow arrays (~5 µs a value, against ~20 µs through ``AnyValues``,
+    whose per-value type sniffing dominated a summary-only recording). Every key becomes a
+    component named after it holding a one-element batch; None values are left out, as
+    ``AnyValues`` leaves them out. Unlike ``AnyValues``, an empty string is kept.
+
+    Parameters
+    ----------
+    entity : str
+        Entity path.
+    values : dict
+        Keys to scalars (bool, int, float, str) or None; anything else is stored as JSON.
+    components : dict, optional
+        Further ready columns (descriptor to a one-row Arrow list array).
+
+    Returns
+    -------
+    rerun.chunk.Chunk
+    """
+    columns = dict(components or {})
+    for key, value in values.items():
+        if value is None:
+            continue
+        arrow_type = _VALUE_TYPES.get(type(value))
+        if arrow_type is None:
+            value, arrow_type = to_json(value), _TEXT
+        columns[rr_bindings.ComponentDescriptor(key)] = pa.array([[value]], arrow_type)
+    return Chunk(rr_bindings.ChunkInternal.from_columns(entity, {}, columns))
+
+
+def _text_column(text: str) -> pa.Array:
+    return pa.array([[text]], _TEXT)
+
+
+def property_chunks(seq_id: str, properties: dict[str, Any]) -> list[Chunk]:
+    """The recording name and the ``sequence`` properties, as Rerun's own calls store them.
+
+    ``rec.send_recording_name(seq_id)`` and ``rec.send_property("sequence", AnyValues(...))``
+    write the same components (``property:RecordingInfo:name``, ``property:sequence:<key>``).
+
+    Parameters
+    ----------
+    seq_id : str
+    properties : dict
+        :func:`sequence_properties`.
+
+    Returns
+    -------
+    list of rerun.chunk.Chunk
+    """
+    name = {rr.archetypes.RecordingInfo.descriptor_name(): _text_column(seq_id)}
+    return [_static_chunk("/__properties", {}, name),
+            _static_chunk(rr_bindings.new_property_entity_path(["sequence"]), properties)]
+
+
+def log_chunk(messages: list[tuple[str, str]], first_step: int = 0) -> Chunk | None:
+    """The ``log`` TextLog rows of buffered decisions: timelines ``step`` and ``frame`` = 0.
+
+    Parameters
+    ----------
+    messages : list of (message, level)
+    first_step : int
+        ``step`` of the first message (the number already logged).
+
+    Returns
+    -------
+    rerun.chunk.Chunk or None
+        None for no message.
+    """
+    n = len(messages)
+    if not n:
+        return None
+    timelines = {"step": pa.array(np.arange(first_step, first_step + n), _INT64),
+                 "frame": pa.array(np.zeros(n, np.int64), _INT64)}
+    columns = {
+        rr.TextLog.descriptor_text(): pa.array([[m] for m, _ in messages], _TEXT),
+        rr.TextLog.descriptor_level(): pa.array([[lvl.upper()] for _, lvl in messages], _TEXT),
+    }
+    return Chunk(rr_bindings.ChunkInternal.from_columns("log", timelines, columns))
+
+
+def summary_chunks(record: dict[str, Any], features: dict[str, Any], policy: str
+                   ) -> list[Chunk]:
+    """``summary`` (markdown report + key-values of the record) and ``summary/features``.
+
+    Parameters
+    ----------
+    record : dict
+        ``SequenceResult.to_dict()``.
+    features : dict
+        Anomaly features.
+    policy : str
+        The recorder's policy, stored beside the features.
+
+    Returns
+    -------
+    list of rerun.chunk.Chunk
+        Two static chunks.
+    """
+    values = summary_values(record)
+    document = {
+        rr.TextDocument.descriptor_text(): _text_column(
+            summary_markdown(record, features, values)),
+        rr.TextDocument.descriptor_media_type(): _text_column(str(rr.MediaType.MARKDOWN)),
+    }
+    return [_static_chunk("summary", values, document),
+            _static_chunk("summary/features", _jsonable({**features, "policy": policy}))]
 
 
 def _save_with_blueprint(rec: rr.RecordingStream, path: Path, blueprint: Any) -> None:
@@ -801,10 +913,12 @@ class RerunRecorder:
             self.path = self._replay_full(record)
             self._reset()
             return
-        # A summary-only file gets no blueprint: its two text entities are laid out well by
-        # the viewer's defaults, and the blueprint would be ~4 ms of the ~9 ms a file costs.
-        writer = self._writer or self._open(with_blueprint=full)
-        if self._writer is None and full:
+        if not full:
+            self.path = self._write_summary(record, features)
+            self._reset()
+            return
+        writer = self._writer or self._open()
+        if self._writer is None:
             for name, payload in self._buffer:
                 writer.stage(name, payload)
         writer.logs(self._messages)
@@ -829,7 +943,31 @@ class RerunRecorder:
         """Identifier of the current sequence (``"sequence"`` when unknown)."""
         return str(getattr(self._seq, "seq_id", None) or "sequence")
 
-    def _open(self, with_blueprint: bool = True) -> _Writer:
+    def _write_summary(self, record: dict[str, Any], features: dict[str, Any]) -> Path:
+        """A summary-only file: properties, log and summary, written at once, no stream.
+
+        The few chunks go through Rerun's own encoder (``LazyChunkStream.write_rrd``, with the
+        footer) without a ``RecordingStream``: no batcher or file-sink threads to start, feed
+        and join, which cost ~1 ms of the ~1.3 ms a streamed summary file took. No blueprint
+        either: the viewer's default layout of two text entities is fine.
+        """
+        chunks = property_chunks(self.seq_id, self._props)
+        log = log_chunk(self._messages)
+        if log is not None:
+            chunks.append(log)
+        chunks += summary_chunks(record, features, self.policy)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        tmp, final = tmp_path_for(self.out_dir, self.seq_id), final_path_for(self.out_dir,
+                                                                             self.seq_id)
+        try:
+            LazyChunkStream.from_iter(chunks).write_rrd(
+                tmp, application_id=APPLICATION_ID, recording_id=self.seq_id)
+            os.replace(tmp, final)
+        finally:
+            tmp.unlink(missing_ok=True)
+        return final
+
+    def _open(self) -> _Writer:
         """Create the stream, point it at the temporary file, send properties."""
         from viz.blueprint import default_blueprint
 
@@ -839,12 +977,11 @@ class RerunRecorder:
         rec.set_log_time_enabled(False)  # deterministic content, smaller files
         target = getattr(self._seq, "target_xy", None)
         target = None if target is None else (float(target[0]), float(target[1]))
-        if self.blueprint and with_blueprint:
+        if self.blueprint:
             _save_with_blueprint(rec, tmp, default_blueprint(target))
         else:
             rec.save(tmp)
-        rec.send_recording_name(self.seq_id)
-        rec.send_property("sequence", rr.AnyValues(**self._props))
+        rr.send_chunks(property_chunks(self.seq_id, self._props), recording=rec)
         return _Writer(rec, self._times)
 
     def _close(self, writer: _Writer) -> Path:
@@ -900,21 +1037,46 @@ def sequence_properties(sequence: Any, config: Any) -> dict[str, Any]:
     import giirs
 
     get = lambda name, default=None: getattr(sequence, name, default)  # noqa: E731
-    target_xy = get("target_xy")
-    return _jsonable({
+    target_hip = get("target_hip")
+    return {
         "seq_id": str(get("seq_id", "sequence")),
-        "los_ra": float(get("los_ra", float("nan"))),
-        "los_dec": float(get("los_dec", float("nan"))),
+        "los_ra": _finite_or_none(get("los_ra")),
+        "los_dec": _finite_or_none(get("los_dec")),
         "date_obs": str(get("date_obs", "")),
         "n_frames": int(get("n_frames", 0) or 0),
-        "frame_rate": float(get("frame_rate", float("nan"))),
-        "target_hip": -1 if get("target_hip") is None else int(get("target_hip")),
-        "target_xy": to_json(target_xy),
+        "frame_rate": _finite_or_none(get("frame_rate")),
+        "target_hip": -1 if target_hip is None else int(target_hip),
+        "target_xy": to_json(get("target_xy")),
         "source": str(get("source") or ""),
-        "config": to_json(config),
+        "config": _config_json(config),
         "giirs_version": giirs.__version__,
         "rerun_version": rr.__version__,
-    })
+    }
+
+
+def _finite_or_none(value: Any) -> float | None:
+    """``float(value)``, or None for None, NaN and infinities (left out of the key-values)."""
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+@functools.lru_cache(maxsize=16)
+def _hashable_config_json(config: Any) -> str:
+    return to_json(config)
+
+
+def _config_json(config: Any) -> str:
+    """:func:`to_json` of a configuration, remembered for frozen (hashable) ones.
+
+    Every sequence of a batch carries the same configuration; encoding it (a dataclass walk)
+    was a fifth of what a summary-only recording cost.
+    """
+    try:
+        return _hashable_config_json(config)
+    except TypeError:  # unhashable, e.g. a dict
+        return to_json(config)
 
 
 def make_recorder(policy: str, out_dir: str | os.PathLike[str], *,
