@@ -396,7 +396,11 @@ def _write_fits(sequence: Sequence, tmp: Path, compress: bool) -> None:
     hdus: list[Any] = [primary]
     frames = sequence.frames
     if compress and frames.dtype.kind in "iu":
-        hdus.append(fits.CompImageHDU(frames, compression_type="RICE_1", name="FRAMES"))
+        # One tile per frame: astropy decodes tile by tile in Python, and its default
+        # (one tile per image row, 6144 for 24 x 256 rows) made reading a sequence ~75 ms
+        # of Python loop against ~20 ms of RICE decoding; the file is ~5 % smaller too.
+        hdus.append(fits.CompImageHDU(frames, compression_type="RICE_1", name="FRAMES",
+                                      tile_shape=(1, *frames.shape[1:])))
     else:
         primary.data = frames
     if not np.allclose(sequence.times, nominal, rtol=0, atol=1e-9):

@@ -42,6 +42,8 @@ def test_fits_header_and_compression(tmp_path):
     with fits.open(path) as hdul:
         assert isinstance(hdul[1], fits.CompImageHDU)
         assert hdul[1].compression_type == "RICE_1"
+        # one tile per frame (astropy's per-row default reads ~4x slower)
+        assert tuple(int(n) for n in hdul[1].tile_shape) == (1, *hdul[1].data.shape[1:])
         hdr = hdul[0].header
         for key in ("NFRAMES", "FRAMERAT", "LOS_RA", "LOS_DEC", "DATE-OBS", "TARGHIP", "TARG_X",
                     "TARG_Y", "SEQID", "SAT_LON"):
