@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import random
 import statistics
 import tempfile
 import time
@@ -131,10 +132,16 @@ def bench_policies(seqs: list[Any], reps: int, out: Path, only: list[str] | None
     times: dict[str, list[float]] = {m: [] for m in modes}
     for make in modes.values():  # warm-up: imports, Rerun's one-time setup, caches
         process(seqs[0], recorder=make())
+    order = random.Random(0)
     for rep in range(reps):
         folder[0] = out / f"rep-{rep}"
         for seq in seqs:
-            for name, make in modes.items():
+            # A new order for every sequence: the mode that runs right after another pays
+            # for the caches that one left (up to ~0.5 ms here), so no mode keeps a place.
+            names = list(modes)
+            order.shuffle(names)
+            for name in names:
+                make = modes[name]
                 rec = make()
                 t0 = time.perf_counter()
                 process(seq, recorder=rec)
@@ -254,6 +261,69 @@ def bench_summarize(seqs: list[Any], out: Path, n_files: int = 20) -> None:
               f"({len(table)} rows)")
 
 
+def bench_end_to_end(seqs: list[Any], reps: int, out: Path) -> None:
+    """What ``giirs process`` does per file (read FITS, process, write the result JSON, record),
+    per policy, against ``--record off``."""
+    from giirs.batch import process_file
+    from giirs.sequence import write_sequence
+
+    fits = out / "fits"
+    paths = [write_sequence(seq, fits / f"{seq.seq_id}.fits") for seq in seqs]
+    policies = ["off", "summary", "failures"]
+    times: dict[str, list[float]] = {p: [] for p in policies}
+    for policy in policies:  # warm-up
+        process_file(paths[0], out / f"e2e-warmup-{policy}", None, policy)
+    order = random.Random(1)
+    for rep in range(reps):
+        for path in paths:
+            order.shuffle(policies)
+            for policy in policies:
+                t0 = time.perf_counter()
+                process_file(path, out / f"e2e-{rep}-{policy}", None, policy)
+                times[policy].append(time.perf_counter() - t0)
+    base = statistics.median(times["off"])
+    print("\nend to end per file (giirs.batch.process_file: read FITS, process, write result):")
+    for policy in ("off", "summary", "failures"):
+        t = statistics.median(times[policy])
+        print(f"  --record {policy:9s} {1e3 * t:6.2f} ms  added {1e3 * (t - base):5.2f} ms  "
+              f"x{t / base:.2f}")
+
+
+def bench_encoder(seq: Any, out: Path, reps: int) -> None:
+    """Rerun's own encoding time for each chunk of a ``full`` recording, alone.
+
+    Every chunk of the file is read back and written again with ``LazyChunkStream.write_rrd``
+    (Arrow IPC, LZ4, footer), with no stream, batcher or Python conversion around it: the
+    sum is what any lossless ``full`` recording of these cubes costs on this core, however
+    the SDK is driven.
+    """
+    from rerun.chunk import LazyChunkStream, RrdReader
+
+    import viz
+    from giirs.pipeline import process
+
+    rec = viz.make_recorder("full", out / "encoder")
+    process(seq, recorder=rec)
+    chunks = list(RrdReader(rec.path).stream())
+    rows = []
+    for chunk in chunks:
+        ts = []
+        for k in range(reps):
+            t0 = time.perf_counter()
+            LazyChunkStream.from_iter([chunk]).write_rrd(
+                out / "encoder" / "one.rrd", application_id="giirs", recording_id=f"one-{k}")
+            ts.append(time.perf_counter() - t0)
+        rows.append((chunk.entity_path, statistics.median(ts),
+                     (out / "encoder" / "one.rrd").stat().st_size))
+    rows.sort(key=lambda r: -r[1])
+    total = sum(r[1] for r in rows)
+    print(f"\nRerun's encoder alone on the {len(rows)} chunks of a full recording "
+          f"(write_rrd per chunk, median of {reps}):")
+    for entity, t, size in rows[:6]:
+        print(f"  {entity:22s} {1e3 * t:6.2f} ms  {size / 1e6:5.2f} MB on disk")
+    print(f"  all chunks            {1e3 * total:6.2f} ms  (the floor of a full recording here)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=6, help="sequences (default 6)")
@@ -289,6 +359,8 @@ def main() -> None:
                   "(full minus memory: the pipeline's intermediates excluded)")
         if args.quick:
             return
+        bench_end_to_end(seqs, args.reps, out)
+        bench_encoder(seqs[0], out, args.reps)
         bench_failing(seqs, args.reps, out)
         bench_size_and_exactness(seqs[0], out)
         print("\nraw cube logging:")
