@@ -4,7 +4,8 @@ Run: ``.venv/bin/python benchmarks/bench_recording.py [--n 6] [--reps 5] [--core
 [--modes null,summary,full] [--quick]``
 
 Everything is measured in one process, interleaved (each repetition runs every mode on every
-sequence), pinned to one core by default, and reported as medians per sequence:
+sequence, in a new random order each time), pinned to one core by default, and reported as
+medians per sequence:
 
 - ``null``: ``process`` with the default NullRecorder (the unrecorded pipeline);
 - ``memory``: ``process`` with giirs' MemoryRecorder: the pipeline computing and handing over
@@ -15,7 +16,9 @@ sequence), pinned to one core by default, and reported as medians per sequence:
 - ``failures-replay``: ``failures_mode="replay"`` (no intermediates on the first run; a
   failing sequence would be run again with a ``full`` recorder);
 
-It also prints the read-back error of every cube, frame-by-frame logging against one
+It also prints the cost per FITS file end to end (``giirs.batch.process_file``: read, process,
+write the result, record) per policy, Rerun's encoder alone on every chunk of a full recording
+(the floor of ``full``), the read-back error of every cube, frame-by-frame logging against one
 ``send_columns`` call, and the time of ``viz.summarize`` over 20 files with both engines.
 """
 

@@ -239,7 +239,8 @@ def test_key_value_chunks_are_stored_as_rerun_anyvalues_stores_them() -> None:
     from rerun.chunk import Chunk
 
     values = {"status": "ok", "target": 3, "rms": 0.25, "anomalous": False, "n": -1}
-    ours = _static_chunk("summary", {**values, "missing": None}).to_record_batch()
+    numpy_values = {"target": np.int64(3), "rms": np.float64(0.25), "anomalous": np.bool_(False)}
+    ours = _static_chunk("summary", {**values, **numpy_values, "missing": None}).to_record_batch()
     theirs = Chunk.from_columns("summary", indexes=[], columns=rr.AnyValues.columns(
         **{k: [v] for k, v in values.items()})).to_record_batch()
 

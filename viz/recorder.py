@@ -397,10 +397,11 @@ def _static_chunk(entity: str, values: dict[str, Any],
                   components: dict[Any, pa.Array] | None = None) -> Chunk:
     """One static row at ``entity``: key-values stored as ``rr.AnyValues`` stores them.
 
-    Built straight from Arrow arrays (~5 µs a value, against ~20 µs through ``AnyValues``,
-    whose per-value type sniffing dominated a summary-only recording). Every key becomes a
-    component named after it holding a one-element batch; None values are left out, as
-    ``AnyValues`` leaves them out. Unlike ``AnyValues``, an empty string is kept.
+    Built straight from Arrow arrays (~7 µs a value, against ~15-20 µs through ``AnyValues``,
+    whose per-value type sniffing was a third of a summary-only recording). Every key becomes
+    a component named after it holding a one-element batch, with the Arrow type ``AnyValues``
+    would give it; None values are left out, as ``AnyValues`` leaves them out. Unlike
+    ``AnyValues``, an empty string is kept.
 
     Parameters
     ----------
@@ -419,6 +420,8 @@ def _static_chunk(entity: str, values: dict[str, Any],
     for key, value in values.items():
         if value is None:
             continue
+        if isinstance(value, np.generic):
+            value = value.item()
         arrow_type = _VALUE_TYPES.get(type(value))
         if arrow_type is None:
             value, arrow_type = to_json(value), _TEXT
