@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["median", "row_medians", "mad_sigma"]
+__all__ = ["median", "row_medians", "mad_sigma", "row_mad_sigmas"]
 
 #: Ratio of the standard deviation to the median absolute deviation of a normal distribution.
 MAD_TO_SIGMA = 1.4826
@@ -71,3 +71,35 @@ def mad_sigma(values: np.ndarray) -> float:
     """
     v = np.ravel(values)
     return MAD_TO_SIGMA * median(np.abs(v - median(v)))
+
+
+def _row_medians_float64(values: np.ndarray) -> np.ndarray:
+    """Row medians formed as :func:`median` forms them (the middle pair averaged in float64)."""
+    k = values.shape[1] // 2
+    part = np.partition(values, k, axis=1)
+    upper = part[:, k].astype(np.float64)
+    if values.shape[1] % 2:
+        return upper
+    return 0.5 * (part[:, :k].max(axis=1).astype(np.float64) + upper)
+
+
+def row_mad_sigmas(values: np.ndarray) -> np.ndarray:
+    """:func:`mad_sigma` of each row of a 2-D array, in one pass over all rows.
+
+    Bit for bit ``[mad_sigma(row) for row in values]``: the rows' medians are rounded to the
+    data's dtype before the deviations are taken, as the scalar median is when it meets a
+    float32 array.
+
+    Parameters
+    ----------
+    values : ndarray, shape (n, m), m >= 1
+        Finite.
+
+    Returns
+    -------
+    ndarray of float64, shape (n,)
+    """
+    if values.dtype.kind != "f":
+        values = values.astype(np.float64)
+    centre = _row_medians_float64(values).astype(values.dtype)
+    return MAD_TO_SIGMA * _row_medians_float64(np.abs(values - centre[:, None]))

@@ -27,7 +27,7 @@ from giirs.centroid import track_com
 from giirs.fit import LineFit, fit_track_lsf
 from giirs.fusion import comoving_stack
 from giirs.noise import exclusion_counts, exclusion_masks, remove_fixed_noise
-from giirs.robust import mad_sigma, median, row_medians
+from giirs.robust import mad_sigma, median, row_mad_sigmas, row_medians
 
 __all__ = [
     "background_varies",
@@ -347,12 +347,14 @@ _RING_XY = np.stack([np.ones(40), *(np.indices((7, 7)).reshape(2, -1)[:, _RING.r
 _RING_XX = np.einsum("pi,pj->pij", _RING_XY, _RING_XY).reshape(40, 9)  # per-pixel X^T X terms
 _RING_NORMAL_INV = np.linalg.inv(_RING_XY.T @ _RING_XY)  # symmetric: rhs @ it solves
 _WEIGHTS = np.outer(_BINOMIAL, _BINOMIAL).astype(float)  # the stack's smoothing kernel
+_CORE_DX, _CORE_DY = np.indices((3, 3)) - 1  # offsets of the 3 x 3 core from its centre
 
 
-def _frame_flux(
-    cube: np.ndarray, roi: RegionOfInterest, x: np.ndarray, y: np.ndarray, local_background: bool
+def _frame_fluxes(
+    cubes: np.ndarray, origins: np.ndarray, sizes: np.ndarray, x: np.ndarray, y: np.ndarray,
+    local_background: bool,
 ) -> np.ndarray:
-    """Per-frame flux with the stack's 3 x 3 binomial weights at round(x_i), round(y_i).
+    """Per-frame fluxes of K tracks with the stack's 3 x 3 binomial weights at round(x, y).
 
     Weighted like the co-moving stack, the per-frame fluxes add up to (almost) the stack's
     own statistic, so leaving out the brightest frames tests whether the stack peak is spread
@@ -360,22 +362,45 @@ def _frame_flux(
     out is taken off each frame first: the Eq. 4 mask cannot remove a background that changes
     during the sequence, and near the shaded corners that background is steep. NaN where the
     position is outside the region; windows cut by the detector edge are summed as far as
-    they go.
+    they go. All tracks and frames are done together: under stray light the stack holds tens
+    of candidates, and one at a time their Python overhead was most of the detector's time.
+
+    Parameters
+    ----------
+    cubes : ndarray, shape (K, C, h, w)
+        Each track's region of the Eq. 4 denoised frames, in the first ``sizes[k]`` rows and
+        columns (the rest is ignored).
+    origins : ndarray of int, shape (K, 2)
+        Detector (row, column) of each region's first pixel.
+    sizes : ndarray of int, shape (K, 2)
+        Rows and columns of each region.
+    x, y : ndarray, shape (K, C)
+        Predicted positions, detector pixels (NaN: no position in that frame).
+    local_background : bool
+
+    Returns
+    -------
+    ndarray, shape (K, C)
+        Fluxes, counts.
     """
-    n, h, w = cube.shape
+    k, n, h_max, w_max = cubes.shape
+    h, w = sizes[:, :1], sizes[:, 1:]
     known = np.isfinite(x) & np.isfinite(y)
-    i = np.floor(np.where(known, x, 0.0) + 0.5).astype(int) - roi.r0
-    j = np.floor(np.where(known, y, 0.0) + 0.5).astype(int) - roi.c0
+    i = np.floor(np.where(known, x, 0.0) + 0.5).astype(int) - origins[:, :1]
+    j = np.floor(np.where(known, y, 0.0) + 0.5).astype(int) - origins[:, 1:]
     ok = known & (i >= 0) & (i < h) & (j >= 0) & (j < w)
     pad = 3
-    padded = np.full((n, h + 2 * pad, w + 2 * pad), np.nan, dtype=np.result_type(cube, np.float32))
-    padded[:, pad : pad + h, pad : pad + w] = cube
     off = np.arange(-pad, pad + 1)
-    ii = np.minimum(np.maximum(i, 0), h - 1)[:, None, None] + pad + off[None, :, None]
-    jj = np.minimum(np.maximum(j, 0), w - 1)[:, None, None] + pad + off[None, None, :]
-    box = padded[np.arange(n)[:, None, None], ii, jj].astype(float)  # (C, 7, 7)
+    # The 7 x 7 box of every track and frame, NaN outside the track's region.
+    ii = np.minimum(np.maximum(i, 0), h - 1)[..., None, None] + off[:, None]  # (K, C, 7, 1)
+    jj = np.minimum(np.maximum(j, 0), w - 1)[..., None, None] + off  # (K, C, 1, 7)
+    inside = ((ii >= 0) & (ii < h[..., None, None])) & ((jj >= 0) & (jj < w[..., None, None]))
+    box = cubes[np.arange(k)[:, None, None, None], np.arange(n)[:, None, None],
+                np.clip(ii, 0, h_max - 1), np.clip(jj, 0, w_max - 1)]
+    box = np.where(inside, box, np.float32(np.nan))
+    box = box.reshape(k * n, 2 * pad + 1, 2 * pad + 1).astype(float)  # (K C, 7, 7)
     if local_background:
-        ring = box.reshape(n, -1)[:, _RING.ravel()]
+        ring = box.reshape(k * n, -1)[:, _RING.ravel()]
         good = np.isfinite(ring)
         # A plane per frame over the ring pixels inside the detector, all frames at once: the
         # normal equations X^T W_k X c_k = X^T W_k r_k with W_k the frame's 0/1 pixel weights.
@@ -386,19 +411,20 @@ def _frame_flux(
         coef = rhs @ _RING_NORMAL_INV
         cut = ~good.all(axis=1)
         if cut.any():
-            part = cut & (good.sum(axis=1) >= 6)
+            # (frames with no position in the region have a cut ring too, but no flux)
+            part = cut & (good.sum(axis=1) >= 6) & ok.ravel()
             normal = (good[part].astype(float) @ _RING_XX).reshape(-1, 3, 3)
             coef[cut] = 0.0
             try:
                 coef[part] = np.linalg.solve(normal, rhs[part][..., None])[..., 0]
             except np.linalg.LinAlgError:
                 coef[part] = np.einsum("kij,kj->ki", np.linalg.pinv(normal), rhs[part])
-        dx, dy = np.indices((7, 7)) - 3
-        box = box - (coef[:, 0, None, None] + coef[:, 1, None, None] * dx
-                     + coef[:, 2, None, None] * dy)
     core = box[:, pad - 1 : pad + 2, pad - 1 : pad + 2]
+    if local_background:  # the plane at the core's pixels (only they are summed)
+        core = core - (coef[:, 0, None, None] + coef[:, 1, None, None] * _CORE_DX
+                       + coef[:, 2, None, None] * _CORE_DY)
     flux = np.einsum("kij,ij->k", np.where(np.isnan(core), 0.0, core), _WEIGHTS)  # nansum
-    return np.where(ok, flux, np.nan)
+    return np.where(ok, flux.reshape(k, n), np.nan)
 
 
 def _visible(x: np.ndarray, y: np.ndarray, shape: tuple[int, int], margin: float = 0.0
@@ -425,6 +451,86 @@ def background_varies(frames: np.ndarray, noise_sigma: float, step: int = 8) -> 
     levels = np.clip(sample, centre - 6 * sigma, centre + 6 * sigma).mean(axis=1)
     spread = float(np.max(levels) - np.min(levels))
     return spread > 8.0 * sigma / np.sqrt(sample.shape[1])
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _PredictedTrack:
+    """A stack peak as a track: reference position and the position in every frame."""
+
+    x_ref: float
+    y_ref: float
+    x_pred: np.ndarray
+    y_pred: np.ndarray
+    vis: np.ndarray
+
+
+def _predicted_track(stack: np.ndarray, i: int, j: int, pad: int, velocity: float,
+                     times: np.ndarray, t_ref: float, shape: tuple[int, int]
+                     ) -> _PredictedTrack:
+    x_ref, y_ref = _refine_peak(stack, i, j)
+    x_ref -= pad  # stack row -> detector x
+    x_pred = x_ref + velocity * (times - t_ref)
+    y_pred = np.full_like(times, y_ref)
+    return _PredictedTrack(x_ref, y_ref, x_pred, y_pred, _visible(x_pred, y_pred, shape))
+
+
+def _track_evidence(
+    frames: np.ndarray, tracks: list[_PredictedTrack], n_s: int, counts: np.ndarray,
+    local_background: bool,
+) -> dict[int, tuple[RegionOfInterest, np.ndarray, np.ndarray, np.ndarray, float]]:
+    """Region, raw and Eq. 4 denoised cut, per-frame flux and local noise of each track.
+
+    All tracks are done together, with the same numbers as one track at a time: their
+    regions are stacked side by side (zero-padded to the largest), so Eq. 4
+    (:func:`giirs.noise.exclusion_masks`, a per-pixel operation) and the fluxes
+    (:func:`_frame_fluxes`, which is told each region's size) are one call each; the noise
+    (:func:`giirs.robust.row_mad_sigmas`) takes the regions of one shape together.
+
+    Returns
+    -------
+    dict
+        ``id(track)`` -> (roi, raw cut (C, h, w), denoised cut (C, h, w) float32, flux (C,),
+        local pixel noise sigma).
+    """
+    if not tracks:
+        return {}
+    n = frames.shape[0]
+    x = np.stack([t.x_pred for t in tracks])
+    y = np.stack([t.y_pred for t in tracks])
+    # roi_for_track of every track at once (predicted positions are finite)
+    m = TRACK_MARGIN_PX
+    r0 = np.maximum(np.floor(x.min(axis=1)).astype(int) - m, 0)
+    r1 = np.maximum(np.minimum(np.ceil(x.max(axis=1)).astype(int) + m + 1, frames.shape[1]),
+                    r0 + 1)
+    c0 = np.maximum(np.floor(y.min(axis=1)).astype(int) - m, 0)
+    c1 = np.maximum(np.minimum(np.ceil(y.max(axis=1)).astype(int) + m + 1, frames.shape[2]),
+                    c0 + 1)
+    rois = [RegionOfInterest(*box) for box in zip(r0.tolist(), r1.tolist(), c0.tolist(),
+                                                  c1.tolist(), strict=True)]
+    sizes = np.column_stack([r1 - r0, c1 - c0])
+    h_max, w_max = sizes.max(axis=0)
+    raw = np.zeros((len(tracks), n, h_max, w_max), frames.dtype)
+    for k, roi in enumerate(rois):
+        raw[k, :, : sizes[k, 0], : sizes[k, 1]] = roi.cut(frames)
+    # Eq. 4 on all regions at once: frames along the first axis, every region's pixels side
+    # by side (the masks are per pixel, so each region gets its own Eq. 4).
+    pixels = raw.transpose(1, 0, 2, 3).reshape(n, -1)
+    denoised = remove_fixed_noise(pixels, exclusion_masks(pixels, n_s), clip=False)
+    denoised = np.ascontiguousarray(
+        denoised.reshape(n, len(tracks), h_max, w_max).transpose(1, 0, 2, 3))
+    visible = np.stack([t.vis for t in tracks])
+    flux = _frame_fluxes(denoised, np.column_stack([r0, c0]), sizes,
+                         np.where(visible, x, np.nan), y, local_background)
+    cuts = [(raw[k, :, :h, :w], denoised[k, :, :h, :w]) for k, (h, w) in enumerate(sizes)]
+    sigma = np.empty(len(tracks))
+    mask_noise = np.sqrt(1.0 + 1.0 / counts.mean())  # the Eq. 4 mask's share of the noise
+    for h, w in {tuple(size) for size in sizes.tolist()}:
+        same = np.flatnonzero((sizes[:, 0] == h) & (sizes[:, 1] == w))
+        flat = np.stack([cuts[k][1] for k in same]).reshape(same.size * n, h * w)
+        local = (flat - row_medians(flat)[:, None]).reshape(same.size, n * h * w)
+        sigma[same] = row_mad_sigmas(local) / mask_noise
+    return {id(t): (roi, *cut, flux[k], float(sigma[k]))
+            for k, (t, roi, cut) in enumerate(zip(tracks, rois, cuts, strict=True))}
 
 
 def detect_stack(
@@ -487,60 +593,63 @@ def detect_stack(
     weight2 = float((_WEIGHTS**2).sum())
     var = weight2 * (1.0 + 1.0 / counts) + (1.0 / 40.0 if local_background else 0.0)
     sigma_f_unit = np.sqrt(var)  # times the pixel noise at the track
+    tracks = [_predicted_track(stack, i, j, pad, velocity, times, t_ref, shape)
+              for i, j in peaks]
+    # The per-frame evidence of every track that stays long enough on the detector, computed
+    # for all of them at once (also for those the loop below will find to be duplicates or
+    # sidelobes: checking them together costs less than checking them one by one).
+    evidence = _track_evidence(frames, [t for t in tracks
+                                        if t.vis.sum() >= config.min_visible_frames],
+                               n_s, counts, local_background)
     candidates: list[TrackCandidate] = []
     accepted_xy: list[tuple[float, float]] = []
     accepted_peak: list[float] = []
-    for i, j in peaks:
-        x_ref, y_ref = _refine_peak(stack, i, j)
-        x_ref -= pad  # stack row -> detector x
-        x_pred = x_ref + velocity * (times - t_ref)
-        y_pred = np.full_like(times, y_ref)
-        vis = _visible(x_pred, y_pred, shape)
+    for (i, j), track in zip(peaks, tracks, strict=True):
+        x_ref, y_ref, x_pred, y_pred, vis = (track.x_ref, track.y_ref, track.x_pred,
+                                             track.y_pred, track.vis)
+        score = float(norm[i, j])
         base = dict(x0=float(x_pred[0]), y0=y_ref, x1=float(x_pred[-1]), y1=y_ref,
                     x_ref=x_ref, y_ref=y_ref, t_ref=t_ref, velocity=velocity,
-                    n_visible=int(vis.sum()), detector="stack")
+                    n_visible=int(vis.sum()), detector="stack", score=score)
         # One star's stack peak spreads ~2 px along x (smear, rounded shifts) but not along y,
         # where a second star 2.5 px away must stay a star of its own.
         dup = next((k for k, (a, b) in enumerate(accepted_xy)
                     if abs(a - x_ref) < 2.5 and abs(b - y_ref) < config.min_separation_px),
                    None)
         if dup is not None:
-            candidates.append(TrackCandidate(**base, score=float(norm[i, j]), support=0,
+            candidates.append(TrackCandidate(**base, support=0,
                                              reason=f"duplicate of track {dup}"))
             continue
         # The tiny ripples around a very bright track are not worth a look.
         bright = next((k for k, (a, b) in enumerate(accepted_xy)
                        if abs(a - x_ref) <= 15 and abs(b - y_ref) <= 8
-                       and accepted_peak[k] > config.sidelobe_ratio * norm[i, j]), None)
+                       and accepted_peak[k] > config.sidelobe_ratio * score), None)
         if bright is not None:
             candidates.append(TrackCandidate(
-                **base, score=float(norm[i, j]), support=0,
-                reason=f"sidelobe of track {bright} ({accepted_peak[bright] / norm[i, j]:.0f}x "
+                **base, support=0,
+                reason=f"sidelobe of track {bright} ({accepted_peak[bright] / score:.0f}x "
                        "brighter)"))
             continue
         if vis.sum() < config.min_visible_frames:
             candidates.append(TrackCandidate(
-                **base, score=float(norm[i, j]), support=0,
+                **base, support=0,
                 reason=f"inside the detector in only {int(vis.sum())} frames"))
             continue
-        roi = roi_for_track(x_pred, y_pred, shape, margin=TRACK_MARGIN_PX)
-        raw = roi.cut(frames)
-        denoised = remove_fixed_noise(raw, exclusion_masks(raw, n_s), clip=False)  # Eq. 4
-        flux = _frame_flux(denoised, roi, np.where(vis, x_pred, np.nan), y_pred,
-                           local_background)
+        roi, raw, denoised, flux, sigma_local = evidence[id(track)]
         good = np.isfinite(flux)
         # The noise where the track is: stray light makes it larger than the frame's typical
         # noise (shot noise grows with the sky), the lens-hood shade smaller.
-        flat = denoised.reshape(denoised.shape[0], -1)
-        local = flat - row_medians(flat)[:, None]
-        sigma_local = mad_sigma(local) / np.sqrt(1.0 + 1.0 / counts.mean())
         sigma_f = sigma_f_unit * max(sigma_local, 1.0 / np.sqrt(12.0))
         f = np.sort((flux / sigma_f)[good])
         kept = f[: max(f.size - 2, 1)]  # an impulse hit lives in one frame: leave two out
         robust = float(kept.sum() / np.sqrt(kept.size)) if kept.size else 0.0
         support = int(np.sum(flux[good] > 2.0 * sigma_f[good]))
-        score = float(norm[i, j])
-        cand = TrackCandidate(**base, score=score, robust_snr=robust, support=support)
+        saturated = False
+        if saturation is not None:
+            # A star bright enough to saturate is still a star: the fits leave those pixels
+            # out. Saturated stray-light blobs fail the point-like test below.
+            jc = int(round(y_ref)) - roi.c0
+            saturated = bool((raw[:, :, max(jc - 2, 0) : jc + 3] >= saturation).any())
         reason = ""
         needed = config.robust_fraction * config.accept_sigma
         if score < config.accept_sigma:
@@ -551,13 +660,7 @@ def detect_stack(
                       "frames with signal)")
             if support <= 2:
                 reason += ": single-frame impulse (cosmic ray?)"
-        if saturation is not None:
-            # A star bright enough to saturate is still a star: the fits leave those pixels
-            # out. Saturated stray-light blobs fail the point-like test below.
-            jc = int(round(y_ref)) - roi.c0
-            cand = dataclasses.replace(
-                cand, saturated=bool((raw[:, :, max(jc - 2, 0) : jc + 3] >= saturation).any()))
-        if not reason and cand.saturated and robust < config.saturated_min_snr:
+        if not reason and saturated and robust < config.saturated_min_snr:
             # Only a bright star saturates by itself; near a faint track, clipped pixels are a
             # hot pixel or sky under stray light reaching full scale, changing in time.
             reason = (f"saturated pixels on a faint track (robust SNR {robust:.1f} < "
@@ -566,16 +669,19 @@ def detect_stack(
             conc = _concentration(stack, i, j)
             if conc < config.min_concentration:
                 reason = f"extended, not point-like (concentration {conc:.2f})"
-        evidence = None
-        if not reason:
-            cand, reason, com, line = _check_motion(cand, denoised, roi, times, x_pred, y_pred,
-                                                    vis, flux, sigma_f, config)
-            evidence = None if reason else TrackEvidence(roi, denoised, com, line)
-        candidates.append(dataclasses.replace(cand, accepted=not reason, reason=reason,
-                                              evidence=evidence))
+        cand = TrackCandidate(**base, robust_snr=robust, support=support, saturated=saturated,
+                              reason=reason)
+        if reason:
+            candidates.append(cand)
+            continue
+        cand, reason, com, line = _check_motion(cand, denoised, roi, times, x_pred, y_pred,
+                                                vis, flux, sigma_f, config)
+        candidates.append(dataclasses.replace(
+            cand, accepted=not reason, reason=reason,
+            evidence=None if reason else TrackEvidence(roi, denoised, com, line)))
         if not reason:
             accepted_xy.append((x_ref, y_ref))
-            accepted_peak.append(float(norm[i, j]))
+            accepted_peak.append(score)
     return candidates, stack[pad : pad + shape[0]]
 
 

@@ -235,6 +235,43 @@ def test_star_under_midnight_stray_light_is_measured():
     assert match(result, truth)[0] < 0.1
 
 
+def test_tracks_checked_together_come_out_as_each_alone():
+    # The stack detector checks all its candidates at once (tens under stray light), with
+    # regions of several shapes, some cut by the frame edge: each must get what it would get
+    # checked alone, to the bit.
+    from giirs import instrument
+    from giirs import trajectory as tr
+    from giirs.noise import exclusion_counts, exclusion_masks, remove_fixed_noise
+    from giirs.simulate import StrayLightConfig
+
+    seq, _ = scene([PixelStar(122.8, 120.4, 6.0)], sigma_n=6.0, seed=2,
+                   straylight=StrayLightConfig(strength=1.0))
+    times, shape = seq.times, seq.frames.shape[1:]
+    velocity = float(instrument.drift_velocity(seq.los_dec))
+    tracks = []
+    for x_ref, y_ref in [(122.8, 120.4), (3.2, 60.0), (250.7, 200.3), (128.0, 0.6),
+                         (60.5, 328.9), (90.0, 150.0), (-2.5, 10.4)]:
+        x = x_ref + velocity * (times - times.mean())
+        y = np.full_like(times, y_ref)
+        tracks.append(tr._PredictedTrack(x_ref, y_ref, x, y, tr._visible(x, y, shape)))
+    counts = exclusion_counts(seq.n_frames, 5)
+    for local_background in (True, False):
+        together = tr._track_evidence(seq.frames, tracks, 5, counts, local_background)
+        assert len({together[id(t)][1].shape for t in tracks}) >= 3
+        for track in tracks:
+            roi, raw, denoised, flux, sigma = together[id(track)]
+            alone = tr._track_evidence(seq.frames, [track], 5, counts, local_background)
+            a_roi, a_raw, a_denoised, a_flux, a_sigma = alone[id(track)]
+            assert roi == a_roi and roi == tr.roi_for_track(track.x_pred, track.y_pred, shape,
+                                                            margin=tr.TRACK_MARGIN_PX)
+            np.testing.assert_array_equal(raw, roi.cut(seq.frames))
+            np.testing.assert_array_equal(denoised, a_denoised)
+            np.testing.assert_array_equal(  # Eq. 4 of this region by itself
+                denoised, remove_fixed_noise(raw, exclusion_masks(raw, 5), clip=False))
+            np.testing.assert_array_equal(flux, a_flux)  # NaN where off the detector
+            assert sigma == a_sigma and np.isfinite(flux).sum() == track.vis.sum()
+
+
 def test_other_frame_rates_use_their_own_exposure_and_drift():
     # 2 Hz: 0.65 px per frame, a 0.5 s exposure smear; the fit must follow the sequence's rate.
     seq, truth = scene([PixelStar(115.0, 165.3, 5.0)], sigma_n=2.0, seed=4, frame_rate=2.0)
