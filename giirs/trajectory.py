@@ -36,6 +36,7 @@ __all__ = [
     "RegionOfInterest",
     "TrackEvidence",
     "roi_for_track",
+    "roi_for_tracks",
     "estimate_pixel_noise",
     "detect_stack",
     "detect_lines",
@@ -223,12 +224,23 @@ def roi_for_track(
     x: np.ndarray, y: np.ndarray, shape: tuple[int, int], margin: int = 5
 ) -> RegionOfInterest:
     """Smallest box holding the positions ``x, y`` plus ``margin`` pixels, clipped to ``shape``."""
-    xf, yf = x[np.isfinite(x)], y[np.isfinite(y)]
-    r0 = max(int(np.floor(xf.min())) - margin, 0)
-    r1 = min(int(np.ceil(xf.max())) + margin + 1, shape[0])
-    c0 = max(int(np.floor(yf.min())) - margin, 0)
-    c1 = min(int(np.ceil(yf.max())) + margin + 1, shape[1])
-    return RegionOfInterest(r0, max(r1, r0 + 1), c0, max(c1, c0 + 1))
+    return roi_for_tracks(np.asarray(x, float)[None], np.asarray(y, float)[None], shape,
+                          margin)[0]
+
+
+def roi_for_tracks(
+    x: np.ndarray, y: np.ndarray, shape: tuple[int, int], margin: int = 5
+) -> list[RegionOfInterest]:
+    """:func:`roi_for_track` of every row of ``x, y`` (shape (K, C); NaN positions ignored)."""
+    with np.errstate(invalid="ignore"):
+        x_lo, x_hi = np.nanmin(x, axis=1), np.nanmax(x, axis=1)
+        y_lo, y_hi = np.nanmin(y, axis=1), np.nanmax(y, axis=1)
+    r0 = np.maximum(np.floor(x_lo).astype(int) - margin, 0)
+    r1 = np.maximum(np.minimum(np.ceil(x_hi).astype(int) + margin + 1, shape[0]), r0 + 1)
+    c0 = np.maximum(np.floor(y_lo).astype(int) - margin, 0)
+    c1 = np.maximum(np.minimum(np.ceil(y_hi).astype(int) + margin + 1, shape[1]), c0 + 1)
+    return [RegionOfInterest(*box)
+            for box in zip(r0.tolist(), r1.tolist(), c0.tolist(), c1.tolist(), strict=True)]
 
 
 def estimate_pixel_noise(frames: np.ndarray, step: int = 3) -> float:
@@ -467,6 +479,7 @@ class _PredictedTrack:
 def _predicted_track(stack: np.ndarray, i: int, j: int, pad: int, velocity: float,
                      times: np.ndarray, t_ref: float, shape: tuple[int, int]
                      ) -> _PredictedTrack:
+    """The track of stack peak (i, j): sub-pixel reference position, drift over the frames."""
     x_ref, y_ref = _refine_peak(stack, i, j)
     x_ref -= pad  # stack row -> detector x
     x_pred = x_ref + velocity * (times - t_ref)
@@ -497,17 +510,9 @@ def _track_evidence(
     n = frames.shape[0]
     x = np.stack([t.x_pred for t in tracks])
     y = np.stack([t.y_pred for t in tracks])
-    # roi_for_track of every track at once (predicted positions are finite)
-    m = TRACK_MARGIN_PX
-    r0 = np.maximum(np.floor(x.min(axis=1)).astype(int) - m, 0)
-    r1 = np.maximum(np.minimum(np.ceil(x.max(axis=1)).astype(int) + m + 1, frames.shape[1]),
-                    r0 + 1)
-    c0 = np.maximum(np.floor(y.min(axis=1)).astype(int) - m, 0)
-    c1 = np.maximum(np.minimum(np.ceil(y.max(axis=1)).astype(int) + m + 1, frames.shape[2]),
-                    c0 + 1)
-    rois = [RegionOfInterest(*box) for box in zip(r0.tolist(), r1.tolist(), c0.tolist(),
-                                                  c1.tolist(), strict=True)]
-    sizes = np.column_stack([r1 - r0, c1 - c0])
+    rois = roi_for_tracks(x, y, frames.shape[1:], margin=TRACK_MARGIN_PX)
+    origins = np.array([roi.origin for roi in rois])
+    sizes = np.array([(roi.r1 - roi.r0, roi.c1 - roi.c0) for roi in rois])
     h_max, w_max = sizes.max(axis=0)
     raw = np.zeros((len(tracks), n, h_max, w_max), frames.dtype)
     for k, roi in enumerate(rois):
@@ -519,8 +524,8 @@ def _track_evidence(
     denoised = np.ascontiguousarray(
         denoised.reshape(n, len(tracks), h_max, w_max).transpose(1, 0, 2, 3))
     visible = np.stack([t.vis for t in tracks])
-    flux = _frame_fluxes(denoised, np.column_stack([r0, c0]), sizes,
-                         np.where(visible, x, np.nan), y, local_background)
+    flux = _frame_fluxes(denoised, origins, sizes, np.where(visible, x, np.nan), y,
+                         local_background)
     cuts = [(raw[k, :, :h, :w], denoised[k, :, :h, :w]) for k, (h, w) in enumerate(sizes)]
     sigma = np.empty(len(tracks))
     mask_noise = np.sqrt(1.0 + 1.0 / counts.mean())  # the Eq. 4 mask's share of the noise
