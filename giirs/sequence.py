@@ -396,9 +396,9 @@ def _write_fits(sequence: Sequence, tmp: Path, compress: bool) -> None:
     hdus: list[Any] = [primary]
     frames = sequence.frames
     if compress and frames.dtype.kind in "iu":
-        # One tile per frame: astropy decodes tile by tile in Python, and its default
-        # (one tile per image row, 6144 for 24 x 256 rows) made reading a sequence ~75 ms
-        # of Python loop against ~20 ms of RICE decoding; the file is ~5 % smaller too.
+        # One tile per frame: astropy decodes tile by tile in a Python loop, and with its
+        # default (one tile per image row: 6144 for 24 x 256 rows) decoding a sequence took
+        # ~77 ms, against ~22 ms with 24 tiles; the file is ~5 % smaller too.
         hdus.append(fits.CompImageHDU(frames, compression_type="RICE_1", name="FRAMES",
                                       tile_shape=(1, *frames.shape[1:])))
     else:

@@ -239,8 +239,6 @@ def test_key_value_chunks_are_stored_as_rerun_anyvalues_stores_them() -> None:
     from rerun.chunk import Chunk
 
     values = {"status": "ok", "target": 3, "rms": 0.25, "anomalous": False, "n": -1}
-    numpy_values = {"target": np.int64(3), "rms": np.float64(0.25), "anomalous": np.bool_(False)}
-    ours = _static_chunk("summary", {**values, **numpy_values, "missing": None}).to_record_batch()
     theirs = Chunk.from_columns("summary", indexes=[], columns=rr.AnyValues.columns(
         **{k: [v] for k, v in values.items()})).to_record_batch()
 
@@ -248,9 +246,13 @@ def test_key_value_chunks_are_stored_as_rerun_anyvalues_stores_them() -> None:
         return {f.name: (str(f.type), batch.column(f.name).to_pylist())
                 for f in batch.schema if f.name in values}
 
-    assert columns(ours) == columns(theirs)
-    assert set(values) <= set(ours.schema.names) and "missing" not in ours.schema.names
-    assert ours.schema.field("status").metadata == theirs.schema.field("status").metadata
+    as_numpy = {"status": "ok", "target": np.int64(3), "rms": np.float64(0.25),
+                "anomalous": np.bool_(False), "n": np.int32(-1)}
+    for given in (values, as_numpy):
+        ours = _static_chunk("summary", {**given, "missing": None}).to_record_batch()
+        assert columns(ours) == columns(theirs)
+        assert set(values) <= set(ours.schema.names) and "missing" not in ours.schema.names
+        assert ours.schema.field("status").metadata == theirs.schema.field("status").metadata
 
 
 def test_policy_failures_records_ok_sequences_as_summary(tmp_path: Path) -> None:

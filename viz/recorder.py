@@ -951,8 +951,9 @@ class RerunRecorder:
 
         The few chunks go through Rerun's own encoder (``LazyChunkStream.write_rrd``, with the
         footer) without a ``RecordingStream``: no batcher or file-sink threads to start, feed
-        and join, which cost ~1 ms of the ~1.3 ms a streamed summary file took. No blueprint
-        either: the viewer's default layout of two text entities is fine.
+        and join. In ``benchmarks/bench_recording.py`` a streamed summary file added 3.6-3.8 ms
+        to a sequence, this one ~2 ms (half building the chunks, half encoding them). No
+        blueprint either: the viewer's default layout of two text entities is fine.
         """
         chunks = property_chunks(self.seq_id, self._props)
         log = log_chunk(self._messages)
