@@ -72,20 +72,25 @@ def exclusion_masks(frames: np.ndarray, n_s: int) -> np.ndarray:
     """
     n = frames.shape[0]
     counts = exclusion_counts(n, n_s)
-    data = frames.astype(np.float32, copy=False)
-    if data[0].size <= _SMALL_FRAME_PIXELS:
-        return _exclusion_masks_small(data, n_s, counts)
+    if frames[0].size <= _SMALL_FRAME_PIXELS:
+        return _exclusion_masks_small(frames.astype(np.float32, copy=False), n_s, counts)
+    # Counts of up to 16 bits are added into the float32 sums as they are (exactly, below
+    # 2**24): a float32 copy of the whole cube would cost as much as the sums themselves.
+    small_ints = frames.dtype.kind in "iu" and frames.dtype.itemsize <= 2
+    data = frames if small_ints else frames.astype(np.float32, copy=False)
     total = data.sum(axis=0, dtype=np.float32)
     masks = np.empty(data.shape, dtype=np.float32)
     window = data[: min(n_s, n - 1) + 1].sum(axis=0, dtype=np.float32)  # frames 0..N^s
     for i in range(n):
         np.subtract(total, window, out=masks[i])
-        masks[i] /= counts[i]
+        # A float32 divisor keeps the loop in float32; the quotient is the same as in float64
+        # rounded to float32 (53 >= 2 x 24 + 2 bits: the double rounding is innocuous).
+        masks[i] /= np.float32(counts[i])
         # Slide the window [i - N^s, i + N^s] to frame i + 1.
         if i + n_s + 1 < n:
-            window += data[i + n_s + 1]
+            np.add(window, data[i + n_s + 1], out=window)
         if i - n_s >= 0:
-            window -= data[i - n_s]
+            np.subtract(window, data[i - n_s], out=window)
     return masks
 
 
