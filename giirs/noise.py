@@ -94,8 +94,10 @@ def exclusion_masks(frames: np.ndarray, n_s: int) -> np.ndarray:
     return masks
 
 
-#: Frames up to this many pixels (a track's region of interest) take the vectorised path.
-_SMALL_FRAME_PIXELS = 4096
+#: Frames up to this many pixels (a track's region of interest) take the cumulative-sum path.
+#: Measured on 24 frames: it wins below ~800 pixels (0.034 against 0.069 ms at 231), the
+#: running window above (0.115 against 0.41 ms at 2000: the cumulative sums' gathers).
+_SMALL_FRAME_PIXELS = 768
 
 
 def _exclusion_masks_small(data: np.ndarray, n_s: int, counts: np.ndarray) -> np.ndarray:
