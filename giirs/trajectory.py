@@ -490,7 +490,7 @@ def _predicted_track(stack: np.ndarray, i: int, j: int, pad: int, velocity: floa
 def _track_evidence(
     frames: np.ndarray, tracks: list[_PredictedTrack], n_s: int, counts: np.ndarray,
     local_background: bool,
-) -> dict[int, tuple[RegionOfInterest, np.ndarray, np.ndarray, np.ndarray, float]]:
+) -> dict[_PredictedTrack, tuple[RegionOfInterest, np.ndarray, np.ndarray, np.ndarray, float]]:
     """Region, raw and Eq. 4 denoised cut, per-frame flux and local noise of each track.
 
     All tracks are done together, with the same numbers as one track at a time: their
@@ -502,8 +502,8 @@ def _track_evidence(
     Returns
     -------
     dict
-        ``id(track)`` -> (roi, raw cut (C, h, w), denoised cut (C, h, w) float32, flux (C,),
-        local pixel noise sigma).
+        track (hashed by identity) -> (roi, raw cut (C, h, w), denoised cut (C, h, w) float32,
+        flux (C,), local pixel noise sigma).
     """
     if not tracks:
         return {}
@@ -534,7 +534,7 @@ def _track_evidence(
         flat = np.stack([cuts[k][1] for k in same]).reshape(same.size * n, h * w)
         local = (flat - row_medians(flat)[:, None]).reshape(same.size, n * h * w)
         sigma[same] = row_mad_sigmas(local) / mask_noise
-    return {id(t): (roi, *cut, flux[k], float(sigma[k]))
+    return {t: (roi, *cut, flux[k], float(sigma[k]))
             for k, (t, roi, cut) in enumerate(zip(tracks, rois, cuts, strict=True))}
 
 
@@ -640,7 +640,7 @@ def detect_stack(
                 **base, support=0,
                 reason=f"inside the detector in only {int(vis.sum())} frames"))
             continue
-        roi, raw, denoised, flux, sigma_local = evidence[id(track)]
+        roi, raw, denoised, flux, sigma_local = evidence[track]
         good = np.isfinite(flux)
         # The noise where the track is: stray light makes it larger than the frame's typical
         # noise (shot noise grows with the sky), the lens-hood shade smaller.

@@ -257,11 +257,11 @@ def test_tracks_checked_together_come_out_as_each_alone():
     counts = exclusion_counts(seq.n_frames, 5)
     for local_background in (True, False):
         together = tr._track_evidence(seq.frames, tracks, 5, counts, local_background)
-        assert len({together[id(t)][1].shape for t in tracks}) >= 3
+        assert len({together[t][1].shape for t in tracks}) >= 3
         for track in tracks:
-            roi, raw, denoised, flux, sigma = together[id(track)]
+            roi, raw, denoised, flux, sigma = together[track]
             alone = tr._track_evidence(seq.frames, [track], 5, counts, local_background)
-            a_roi, a_raw, a_denoised, a_flux, a_sigma = alone[id(track)]
+            a_roi, a_raw, a_denoised, a_flux, a_sigma = alone[track]
             assert roi == a_roi and roi == tr.roi_for_track(track.x_pred, track.y_pred, shape,
                                                             margin=tr.TRACK_MARGIN_PX)
             np.testing.assert_array_equal(raw, roi.cut(seq.frames))

@@ -369,13 +369,10 @@ class _Writer:
 
     def log(self, message: str, level: str) -> None:
         """One decision, as a TextLog row on ``step`` (its number) and ``frame`` 0."""
-        self.rec.set_time("step", sequence=self.n_log)
-        self.rec.set_time("frame", sequence=0)
-        self.rec.log("log", rr.TextLog(str(message), level=str(level).upper()))
-        self.n_log += 1
+        self.logs([(str(message), str(level))])
 
     def logs(self, messages: list[tuple[str, str]]) -> None:
-        """Many decisions in one columnar call (used when replaying a buffer)."""
+        """Decisions as TextLog rows, numbered on from those already sent (:func:`log_chunk`)."""
         chunk = log_chunk(messages, self.n_log)
         if chunk is not None:
             rr.send_chunks(chunk, recording=self.rec)
