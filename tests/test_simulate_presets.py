@@ -210,6 +210,27 @@ def test_sample_data_regenerates_identically(tmp_path):
         assert np.array_equal(read_sequence(new).frames, read_sequence(old).frames)
         with fits.open(new) as a, fits.open(old) as b:
             assert _header_values(a) == _header_values(b)
-        assert (tmp_path / f"{stem}.truth.json").read_bytes() == \
-            (SAMPLE_DIR / f"{stem}.truth.json").read_bytes()
-        json.loads((SAMPLE_DIR / f"{stem}.truth.json").read_text())
+        _assert_same_truth(json.loads((tmp_path / f"{stem}.truth.json").read_text()),
+                           json.loads((SAMPLE_DIR / f"{stem}.truth.json").read_text()))
+
+
+# The truth positions go through astropy's apparent places, which read the IERS tables of the
+# installed astropy-iers-data: a newer release of it moves them in the last bits (seen: 2e-13 px).
+TRUTH_REPRODUCIBLE_PX = 1e-9
+
+
+def _assert_same_truth(new, old, where="truth"):
+    """Equal structure, equal strings and integers, floats within TRUTH_REPRODUCIBLE_PX."""
+    assert type(new) is type(old), where
+    if isinstance(old, dict):
+        assert new.keys() == old.keys(), where
+        for key in old:
+            _assert_same_truth(new[key], old[key], f"{where}.{key}")
+    elif isinstance(old, list):
+        assert len(new) == len(old), where
+        for i, (a, b) in enumerate(zip(new, old, strict=True)):
+            _assert_same_truth(a, b, f"{where}[{i}]")
+    elif isinstance(old, float):
+        assert abs(new - old) <= TRUTH_REPRODUCIBLE_PX, where
+    else:
+        assert new == old, where
