@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from giirs.outputs import atomic_write
 from giirs.pipeline import PipelineConfig, process
 from giirs.sequence import SequenceError, read_sequence
 
@@ -179,6 +180,4 @@ def process_files(
 
 
 def _write_csv(table: pd.DataFrame, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    table.to_csv(tmp, index=False)
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: table.to_csv(tmp, index=False))

@@ -13,6 +13,8 @@ import os
 from pathlib import Path
 from typing import Any
 
+from giirs.outputs import safe_name, write_text
+
 __all__ = ["STATUSES", "TrajectoryFit", "FramePosition", "StarResult", "SequenceResult"]
 
 #: Allowed values of ``status``.
@@ -183,17 +185,8 @@ class SequenceResult:
         """Write ``<directory>/<sequence>.result.json`` atomically; return its path."""
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
-        path = directory / f"{self.sequence}.result.json"
-        # A name of our own (not mkstemp, whose 0600 mode would stick to the final file).
-        tmp = directory / f".{path.name}.{os.getpid()}.tmp"
-        try:
-            with open(tmp, "w") as fh:
-                fh.write(self.to_json())
-                fh.write("\n")
-            os.replace(tmp, path)
-        finally:
-            tmp.unlink(missing_ok=True)
-        return path
+        return write_text(directory / f"{safe_name(self.sequence)}.result.json",
+                          self.to_json() + "\n")
 
     @classmethod
     def read(cls, path: str | os.PathLike[str]) -> SequenceResult:

@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import uuid
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -20,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from giirs import instrument
+from giirs.outputs import atomic_write
 
 __all__ = [
     "Sequence",
@@ -362,20 +362,11 @@ def write_sequence(
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path}: exists (pass overwrite=True to replace it)")
     path.parent.mkdir(parents=True, exist_ok=True)
-    # A unique name in the same folder (so os.replace is atomic), created by the writer itself
-    # so that the file gets the usual umask permissions (mkstemp would leave it 0600).
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    try:
-        if path.suffix.lower() == ".npz":
-            _write_npz(sequence, tmp, compress)
-        elif _is_fits(path):
-            _write_fits(sequence, tmp, compress)
-        else:
-            raise SequenceError(f"{path}: unknown sequence format (use .fits or .npz)")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    if path.suffix.lower() == ".npz":
+        return atomic_write(path, lambda tmp: _write_npz(sequence, tmp, compress))
+    if _is_fits(path):
+        return atomic_write(path, lambda tmp: _write_fits(sequence, tmp, compress))
+    raise SequenceError(f"{path}: unknown sequence format (use .fits or .npz)")
 
 
 def _write_npz(sequence: Sequence, tmp: Path, compress: bool) -> None:

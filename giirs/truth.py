@@ -27,9 +27,10 @@ import dataclasses
 import json
 import math
 import os
-import uuid
 from pathlib import Path
 from typing import Any
+
+from giirs.outputs import write_text
 
 __all__ = [
     "TRUTH_SUFFIX",
@@ -244,17 +245,7 @@ def write_truth(path: str | os.PathLike[str], truth: Truth) -> Path:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(truth.to_dict(), indent=1, allow_nan=False) + "\n"
-    # Unique temporary name in the same folder, so os.replace is atomic; created with the
-    # usual umask permissions (unlike mkstemp's 0600).
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    try:
-        with open(tmp, "x", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    return write_text(path, json.dumps(truth.to_dict(), indent=1, allow_nan=False) + "\n")
 
 
 def read_truth(path: str | os.PathLike[str]) -> Truth:

@@ -22,7 +22,6 @@ from viz.recorder import (  # noqa: E402
     compact_exact,
     frame_scale,
     scaled_uint16,
-    tmp_path_for,
 )
 from viz.synthetic import drive, simulated_sequence  # noqa: E402
 
@@ -308,7 +307,7 @@ def test_error_status_is_recorded(tmp_path: Path) -> None:
     r = open_recording(tmp_path / "err-seq.rrd")
     assert r.result()["status"] == "error"
     assert r.log().level.tolist() == ["ERROR"]
-    assert not tmp_path_for(tmp_path, "err-seq").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name != "err-seq.rrd"]
 
 
 def test_compact_storage_is_exact_for_integer_valued_floats() -> None:
@@ -400,7 +399,7 @@ def test_summarize_folder_gives_one_row_per_recording(tmp_path: Path) -> None:
     for k, (name, status) in enumerate(statuses.items()):
         drive(make_recorder("failures", tmp_path), simulated_sequence(name, seed=k),
               status=status, reason="" if status == "ok" else "nothing found")
-    (tmp_path / ".s-d.rrd.tmp").write_bytes(b"RRF2 torn")  # a crashed writer's leftover
+    (tmp_path / ".s-d.rrd.host-1-ab.tmp").write_bytes(b"RRF2 torn")  # a crashed writer's leftover
     table = summarize(tmp_path)
     assert table.sequence.tolist() == sorted(statuses)
     assert dict(zip(table.sequence, table.status, strict=True)) == statuses

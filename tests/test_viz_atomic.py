@@ -48,8 +48,8 @@ def test_sigkill_mid_sequence_leaves_only_the_temp_file(tmp_path: Path) -> None:
         proc.stdout.close()
     assert proc.returncode == -signal.SIGKILL
     assert not (tmp_path / "killed-seq.rrd").exists()
-    (tmp,) = tmp_path.glob(".killed-seq.*.rrd.tmp")
-    assert tmp.name == f".killed-seq.{proc.pid}.rrd.tmp" and tmp.stat().st_size > 0
+    (tmp,) = tmp_path.glob(".killed-seq.rrd.*.tmp")
+    assert f"-{proc.pid}-" in tmp.name and tmp.stat().st_size > 0
     # Readers and summaries never pick the temp file up ...
     assert recording_paths(tmp_path) == []
     assert summarize(tmp_path).empty

@@ -426,7 +426,7 @@ def open_recording(path: str | os.PathLike[str]) -> Recording:
 
 
 def recording_paths(paths_or_folder: str | os.PathLike[str] | Iterable[Any]) -> list[Path]:
-    """The ``.rrd`` files named or found in a folder (sorted), never ``*.rrd.tmp``.
+    """The ``.rrd`` files named or found in a folder (sorted), never a writer's temporary.
 
     Parameters
     ----------
@@ -482,7 +482,7 @@ def summarize(paths_or_folder: str | os.PathLike[str] | Iterable[Any], *,
     Parameters
     ----------
     paths_or_folder : path-like or iterable
-        Recordings, or folders of them (``*.rrd.tmp`` files are ignored).
+        Recordings, or folders of them (writers' temporaries are ignored).
     engine : {"chunks", "server"}
         ``"chunks"``: :class:`rerun.chunk.RrdReader` per file, reading only ``/summary/**``
         (no extra dependency). ``"server"``: one ``rr.server.Server`` on 127.0.0.1 over all

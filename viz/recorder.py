@@ -46,6 +46,7 @@ import rerun as rr
 import rerun_bindings as rr_bindings
 from rerun.chunk import Chunk, LazyChunkStream
 
+from giirs.outputs import safe_name, temporary_path
 from viz import features as feat
 from viz.coords import xy_to_uv
 
@@ -79,12 +80,13 @@ def final_path_for(out_dir: str | os.PathLike[str], seq_id: str) -> Path:
     Returns
     -------
     Path
+        The id is made one safe path component first (:func:`giirs.outputs.safe_name`).
     """
-    return Path(out_dir) / f"{seq_id}.rrd"
+    return Path(out_dir) / f"{safe_name(seq_id)}.rrd"
 
 
 def tmp_path_for(out_dir: str | os.PathLike[str], seq_id: str) -> Path:
-    """Where a recording is written before it is complete: ``.<seq_id>.<pid>.rrd.tmp``.
+    """Where a recording is written before it is complete (a new name at every call).
 
     Parameters
     ----------
@@ -97,10 +99,11 @@ def tmp_path_for(out_dir: str | os.PathLike[str], seq_id: str) -> Path:
     Returns
     -------
     Path
-        Hidden, ending in ``.rrd.tmp`` (git-ignored, skipped by the readers), and unique per
-        process, so that two workers given the same sequence never write into one file.
+        ``.<seq_id>.rrd.<host>-<pid>-<token>.tmp`` (:func:`giirs.outputs.temporary_path`):
+        hidden, skipped by the readers, unique to its writer, so that two workers given the
+        same sequence never write into one file.
     """
-    return Path(out_dir) / f".{seq_id}.{os.getpid()}.rrd.tmp"
+    return temporary_path(final_path_for(out_dir, seq_id))
 
 
 def _jsonable(value: Any) -> Any:
@@ -159,10 +162,13 @@ class _Writer:
         The stream, already connected to its file sink.
     times : ndarray, shape (C,)
         Frame times in seconds (the ``time`` timeline).
+    path : Path
+        The temporary file the stream writes (renamed into place when complete).
     """
 
-    def __init__(self, rec: rr.RecordingStream, times: np.ndarray) -> None:
+    def __init__(self, rec: rr.RecordingStream, times: np.ndarray, path: Path) -> None:
         self.rec = rec
+        self.path = path
         self.times = np.asarray(times, dtype=float)
         self.n_log = 0
         self.fit_count: dict[int, int] = {}
@@ -818,8 +824,9 @@ class RerunRecorder:
 
     Notes
     -----
-    Every file goes to ``.<seqid>.<pid>.rrd.tmp`` and is renamed to ``<seqid>.rrd`` after
-    ``disconnect()`` wrote the footer, so readers never meet a half-written recording.
+    Every file goes to a temporary of its writer (:func:`tmp_path_for`) and is renamed to
+    ``<seqid>.rrd`` after ``disconnect()`` wrote the footer, so readers never meet a
+    half-written recording.
     """
 
     enabled = True
@@ -983,14 +990,14 @@ class RerunRecorder:
         else:
             rec.save(tmp)
         rr.send_chunks(property_chunks(self.seq_id, self._props), recording=rec)
-        return _Writer(rec, self._times)
+        return _Writer(rec, self._times, tmp)
 
     def _close(self, writer: _Writer) -> Path:
         """Finalise the footer, then atomically rename the temporary file into place."""
         writer.rec.flush()
         writer.rec.disconnect()
         final = final_path_for(self.out_dir, self.seq_id)
-        os.replace(tmp_path_for(self.out_dir, self.seq_id), final)
+        os.replace(writer.path, final)
         return final
 
 
