@@ -36,13 +36,29 @@ The contract (stage names and payload keys; arrays are numpy, positions are pixe
     One decision in plain words (thresholds used, candidates rejected and why, ...).
 ``end(result)``
     Once, with the final ``SequenceResult`` (also on failure, with status ``"error"``).
+
+The recording policies (:data:`POLICY_HELP`, what ``giirs process --record`` offers and
+``viz.make_recorder`` implements) are defined here, in the core, so that the command line and
+the batch runner name them without importing Rerun.
 """
 
 from __future__ import annotations
 
 from typing import Any, Protocol, runtime_checkable
 
-__all__ = ["Recorder", "NullRecorder", "MemoryRecorder"]
+__all__ = ["Recorder", "NullRecorder", "MemoryRecorder", "POLICIES", "POLICY_HELP"]
+
+#: The recording policies, from least to most recorded, with what each writes per sequence
+#: (``<out>/<seqid>.rrd``). The one definition: the CLI help, the batch runner and ``viz``
+#: all use it.
+POLICY_HELP: dict[str, str] = {
+    "off": "nothing",
+    "summary": "the result record, anomaly features and decision log",
+    "failures": "everything for sequences that fail or look anomalous, the summary for the rest",
+    "full": "everything",
+}
+#: The policy names, in the order of :data:`POLICY_HELP`.
+POLICIES: tuple[str, ...] = tuple(POLICY_HELP)
 
 
 @runtime_checkable

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-POLICIES = ("off", "summary", "failures", "full")
+from giirs.recorder import POLICIES, POLICY_HELP
 
 
 def add_pipeline_options(p: argparse.ArgumentParser) -> None:
@@ -15,9 +15,9 @@ def add_pipeline_options(p: argparse.ArgumentParser) -> None:
                    help="ours: co-moving matched-filter detection + trajectory PSF fit (default); "
                         "paper: the paper's line search on the fused image + COM + LSF")
     p.add_argument("--record", choices=POLICIES, default="failures",
-                   help="Rerun recordings <out>/<seqid>.rrd: off, summary (result only), "
-                        "failures (everything for sequences that fail or look anomalous, the "
-                        "summary for the rest; default), full (everything)")
+                   help="Rerun recordings <out>/<seqid>.rrd: "
+                        + "; ".join(f"{k} ({v})" for k, v in POLICY_HELP.items())
+                        + ". Default: failures")
     p.add_argument("--workers", type=int, default=None,
                    help="processes to use (default: one per core)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
