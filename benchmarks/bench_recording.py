@@ -10,13 +10,11 @@ medians per sequence:
 - ``null``: ``process`` with the default NullRecorder (the unrecorded pipeline);
 - ``memory``: ``process`` with giirs' MemoryRecorder: the pipeline computing and handing over
   all full-frame intermediates, without Rerun (what any recorder costs the pipeline);
-- ``summary``, ``failures`` (ok sequences, so summary only), ``full``: viz recorders;
-- ``failures-memsink``: the alternative design for ``failures`` (log every stage to an
-  in-memory Rerun sink at once, decide at ``end``), to compare with buffering references;
-- ``failures-replay``: ``failures_mode="replay"`` (no intermediates on the first run; a
-  failing sequence would be run again with a ``full`` recorder);
+- ``summary``, ``failures`` (ok sequences, so the summary only: a failing one is run again
+  by ``giirs.batch.process_recorded``, timed apart), ``full``: viz recorders;
 
-It also prints the cost per FITS file end to end (``giirs.batch.process_file``: read, process,
+It also prints what ``failures`` costs on failing sequences (the first run and the full
+second one), the cost per FITS file end to end (``giirs.batch.process_file``: read, process,
 write the result, record) per policy, Rerun's encoder alone on every chunk of a full recording
 (the floor of ``full``), the read-back error of every cube, frame-by-frame logging against one
 ``send_columns`` call, and the time of ``viz.summarize`` over 20 files with both engines.
@@ -36,60 +34,12 @@ from typing import Any
 
 import numpy as np
 
-# The memory-sink variant drops the in-memory data of ok sequences on purpose (that is the
-# design it measures); Rerun's warning about it would fill the output otherwise.
-os.environ.setdefault("RUST_LOG", "error")
-
 
 def _sequences(n: int) -> list[Any]:
     """``n`` simulated single-star sequences (different noise), with distinct ids."""
     from giirs.simulate import PresetOptions, make_preset
 
     return [seq for seq, _ in make_preset("single", PresetOptions(count=n, seed=1))]
-
-
-class MemSinkFailures:
-    """``failures`` done the other way: log at once into a memory sink, decide at ``end``.
-
-    Only for the measurement: the benchmark sequences are ok, so this always drops the
-    in-memory data and writes a summary file, as the real recorder would.
-    """
-
-    enabled = True
-
-    def __init__(self, out_dir: Path) -> None:
-        self.out_dir = out_dir
-
-    def begin(self, sequence: Any, config: Any) -> None:
-        import rerun as rr
-
-        from viz.blueprint import default_blueprint
-        from viz.recorder import _Writer
-
-        self.seq = sequence
-        rec = rr.RecordingStream("giirs", recording_id=sequence.seq_id)
-        rec.set_log_time_enabled(False)
-        self.mem = rec.memory_recording()
-        rec.send_blueprint(default_blueprint(), make_active=True, make_default=True)
-        self.writer = _Writer(rec, sequence.times)
-
-    def stage(self, name: str, **payload: Any) -> None:
-        self.writer.stage(name, payload)
-
-    def log(self, message: str, level: str = "INFO") -> None:
-        self.writer.log(message, level)
-
-    def end(self, result: Any) -> None:
-        from viz.recorder import RerunRecorder
-
-        if result.status != "ok":  # (anomaly test omitted: benchmark sequences are ok)
-            data = self.mem.drain_as_bytes()
-            (self.out_dir / f"{self.seq.seq_id}.rrd").write_bytes(data)
-        self.writer.rec.disconnect()
-        # ok: the in-memory data is dropped and a summary recording written as usual.
-        summary = RerunRecorder(self.out_dir, "summary")
-        summary.begin(self.seq, None)
-        summary.end(result)
 
 
 def _modes(out: Path | Callable[[], Path]) -> dict[str, Callable[[], Any]]:
@@ -102,9 +52,6 @@ def _modes(out: Path | Callable[[], Path]) -> dict[str, Callable[[], Any]]:
             "memory": MemoryRecorder,
             "summary": lambda: viz.make_recorder("summary", out()),
             "failures": lambda: viz.make_recorder("failures", out()),
-            "failures-memsink": lambda: MemSinkFailures(out()),
-            "failures-replay": lambda: viz.make_recorder("failures", out(),
-                                                         failures_mode="replay"),
             "full": lambda: viz.make_recorder("full", out()),
         }
     return {
@@ -112,8 +59,6 @@ def _modes(out: Path | Callable[[], Path]) -> dict[str, Callable[[], Any]]:
         "memory": MemoryRecorder,
         "summary": lambda: viz.make_recorder("summary", out),
         "failures": lambda: viz.make_recorder("failures", out),
-        "failures-memsink": lambda: MemSinkFailures(out),
-        "failures-replay": lambda: viz.make_recorder("failures", out, failures_mode="replay"),
         "full": lambda: viz.make_recorder("full", out),
     }
 
@@ -153,21 +98,24 @@ def bench_policies(seqs: list[Any], reps: int, out: Path, only: list[str] | None
 
 
 def bench_failing(seqs: list[Any], reps: int, out: Path) -> None:
-    """``failures`` on a failing sequence (target predicted far from the star): both modes."""
+    """Failing sequences (target predicted far from the star): ``failures`` against ``full``.
+
+    ``failures`` is what the batch runner does (``process_recorded``): a first run as cheap as
+    ``summary``, then a second run with a ``full`` recorder.
+    """
     import viz
+    from giirs.batch import process_recorded
     from giirs.pipeline import process
 
     bad = [s.replace(seq_id=f"bad-{k}", target_xy=(10.0, 10.0)) for k, s in enumerate(seqs)]
-    makers = {"failures (buffer)": lambda: viz.make_recorder("failures", out),
-              "failures (replay)": lambda: viz.make_recorder("failures", out,
-                                                             failures_mode="replay")}
-    times: dict[str, list[float]] = {m: [] for m in makers}
+    runs = {"failures (2 runs)": lambda seq: process_recorded(seq, None, "failures", out),
+            "full (1 run)": lambda seq: process(seq, recorder=viz.make_recorder("full", out))}
+    times: dict[str, list[float]] = {m: [] for m in runs}
     for _ in range(max(1, reps // 2)):
         for seq in bad:
-            for name, make in makers.items():
-                rec = make()
+            for name, run in runs.items():
                 t0 = time.perf_counter()
-                result = process(seq, recorder=rec)
+                result = run(seq)
                 times[name].append(time.perf_counter() - t0)
     print(f"\nfailing sequences (status {result.status!r}, recorded in full):")
     for name, ts in times.items():
@@ -209,7 +157,7 @@ def bench_columns_vs_frames(seq: Any, out: Path, reps: int) -> None:
     """One ``send_columns`` call per cube against one ``log`` per frame (raw cube only)."""
     import rerun as rr
 
-    from viz.recorder import _Writer
+    from viz.writer import StageWriter
 
     def per_frame() -> None:
         rec = rr.RecordingStream("giirs", recording_id="bench-frames")
@@ -223,7 +171,7 @@ def bench_columns_vs_frames(seq: Any, out: Path, reps: int) -> None:
     def columns() -> None:
         rec = rr.RecordingStream("giirs", recording_id="bench-columns")
         rec.save(out / "columns.rrd")
-        _Writer(rec, seq.times).cube_image("frames/raw", seq.frames)
+        StageWriter(rec, seq.times).cube_image("frames/raw", seq.frames)
         rec.flush()
         rec.disconnect()
 

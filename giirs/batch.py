@@ -21,9 +21,11 @@ import pandas as pd
 
 from giirs.outputs import atomic_write
 from giirs.pipeline import PipelineConfig, process
-from giirs.sequence import SequenceError, read_sequence
+from giirs.result import SequenceResult
+from giirs.sequence import Sequence, SequenceError, read_sequence
 
-__all__ = ["SEQUENCE_SUFFIXES", "find_sequences", "process_file", "process_files"]
+__all__ = ["SEQUENCE_SUFFIXES", "find_sequences", "process_file", "process_files",
+           "process_recorded"]
 
 SEQUENCE_SUFFIXES: tuple[str, ...] = (".fits", ".fits.fz", ".fit", ".fits.gz", ".npz")
 
@@ -86,23 +88,53 @@ def process_file(
         Folder for ``<seqid>.result.json`` (and ``<seqid>.rrd``); None writes nothing.
     config : PipelineConfig, optional
     record : {"off", "summary", "failures", "full"}
-        Recording policy (see ``viz.make_recorder``).
+        Recording policy (:func:`process_recorded`).
     """
     path = Path(path)
     try:
         sequence = read_sequence(path)
     except SequenceError as exc:
         return _row(path, error=str(exc))
-    recorder = None
     if record != "off" and out_dir is not None:
-        from viz import make_recorder  # only when recording: the core never needs Rerun
-
-        # "failures" first runs as cheaply as "summary" and records in full only when needed.
-        recorder = make_recorder(record, out_dir, failures_mode="replay")
-    result = process(sequence, config, recorder)
+        result = process_recorded(sequence, config, record, out_dir)
+    else:
+        result = process(sequence, config)
     if out_dir is not None:
         result.write(out_dir)
     return _row(path, result)
+
+
+def process_recorded(sequence: Sequence, config: PipelineConfig | None, record: str,
+                     out_dir: str | os.PathLike[str]) -> SequenceResult:
+    """Process one sequence and record it by policy into ``<out_dir>/<seqid>.rrd``.
+
+    ``failures`` is decided here, not in ``viz``: the first run is as cheap as ``summary``
+    (its recorder asks the pipeline for no intermediates); a sequence that failed or looks
+    anomalous is then run once more with a ``full`` recorder, which stores the first run's
+    result (the pipeline is deterministic). Failures are rare, so this costs far less than
+    sending every sequence's intermediates to be kept in case.
+
+    Parameters
+    ----------
+    sequence : Sequence
+    config : PipelineConfig or None
+    record : {"off", "summary", "failures", "full"}
+        Recording policy (``giirs.recorder.POLICY_HELP``).
+    out_dir : path-like
+        Folder of the recordings.
+
+    Returns
+    -------
+    SequenceResult
+        The first run's result.
+    """
+    from viz import make_recorder  # only when recording: the core never needs Rerun
+
+    recorder = make_recorder(record, out_dir)
+    result = process(sequence, config, recorder)
+    if getattr(recorder, "wants_full", False):
+        process(sequence, config, make_recorder("full", out_dir, result=result))
+    return result
 
 
 def _work(args: tuple[str, str | None, dict[str, Any] | None, str]) -> dict[str, Any]:

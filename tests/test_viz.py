@@ -7,23 +7,21 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import pytest
+import rerun as rr
+from rerun.chunk import Chunk, RrdReader
 
-rr = pytest.importorskip("rerun")
-
-from giirs.recorder import MemoryRecorder, NullRecorder  # noqa: E402
-from giirs.result import SequenceResult  # noqa: E402
-from viz import make_recorder, open_recording, summarize  # noqa: E402
-from viz.coords import uv_to_xy, xy_to_uv  # noqa: E402
-from viz.readers import recording_paths  # noqa: E402
-from viz.recorder import (  # noqa: E402
-    RerunRecorder,
-    _static_chunk,
-    compact_exact,
-    frame_scale,
-    scaled_uint16,
-)
-from viz.synthetic import drive, simulated_sequence  # noqa: E402
+from giirs.batch import process_recorded
+from giirs.recorder import MemoryRecorder, NullRecorder
+from giirs.result import SequenceResult
+from viz import make_recorder, open_recording, summarize
+from viz.chunks import key_value_chunk
+from viz.codecs import frame_scale
+from viz.coords import uv_to_xy, xy_to_uv
+from viz.recorder import RerunRecorder
+from viz.summary_table import recording_paths
+from viz.synthetic import drive, simulated_sequence
 
 
 @pytest.fixture(autouse=True)
@@ -177,8 +175,6 @@ def test_summary_log_and_properties(full_run: dict[str, Any]) -> None:
 
 
 def test_blueprint_is_saved_in_the_file(full_run: dict[str, Any]) -> None:
-    from rerun.chunk import RrdReader
-
     rd = RrdReader(full_run["path"])
     assert rd.blueprints(), "no blueprint store in the recording"
     assert [s.recording_id for s in rd.recordings()] == [full_run["seq"].seq_id]
@@ -208,8 +204,6 @@ def test_policy_summary_has_no_frames(tmp_path: Path) -> None:
     assert r.result() == json.loads(result.to_json())
     assert r.features()["recorded"] == "summary"
     assert not r.log().empty
-    from rerun.chunk import RrdReader
-
     assert not RrdReader(rec.path).blueprints()  # nothing to lay out: viewer defaults
 
 
@@ -228,15 +222,11 @@ def test_summary_only_file_holds_what_a_full_file_holds(tmp_path: Path) -> None:
     assert short.result() == json.loads(results["summary"].to_json())
     assert short.summary_markdown().splitlines()[0] == full.summary_markdown().splitlines()[0]
     assert list(short.log().text) == [m for m in full.log().text if m in set(short.log().text)]
-    from rerun.chunk import RrdReader
-
     entry = RrdReader(recs["summary"].path).recordings()[0]
     assert (entry.application_id, entry.recording_id) == ("giirs", seq.seq_id)
 
 
 def test_key_value_chunks_are_stored_as_rerun_anyvalues_stores_them() -> None:
-    from rerun.chunk import Chunk
-
     values = {"status": "ok", "target": 3, "rms": 0.25, "anomalous": False, "n": -1}
     theirs = Chunk.from_columns("summary", indexes=[], columns=rr.AnyValues.columns(
         **{k: [v] for k, v in values.items()})).to_record_batch()
@@ -248,7 +238,7 @@ def test_key_value_chunks_are_stored_as_rerun_anyvalues_stores_them() -> None:
     as_numpy = {"status": "ok", "target": np.int64(3), "rms": np.float64(0.25),
                 "anomalous": np.bool_(False), "n": np.int32(-1)}
     for given in (values, as_numpy):
-        ours = _static_chunk("summary", {**given, "missing": None}).to_record_batch()
+        ours = key_value_chunk("summary", {**given, "missing": None}).to_record_batch()
         assert columns(ours) == columns(theirs)
         assert set(values) <= set(ours.schema.names) and "missing" not in ours.schema.names
         assert ours.schema.field("status").metadata == theirs.schema.field("status").metadata
@@ -256,45 +246,57 @@ def test_key_value_chunks_are_stored_as_rerun_anyvalues_stores_them() -> None:
 
 def test_policy_failures_records_ok_sequences_as_summary(tmp_path: Path) -> None:
     rec = make_recorder("failures", tmp_path)
+    assert rec.enabled is False  # as cheap for the pipeline as an unrecorded run
     drive(rec, simulated_sequence("ok-seq"))
+    assert rec.wants_full is False
     r = open_recording(tmp_path / "ok-seq.rrd")
     assert "/frames/raw" not in r.entities()
     assert r.result()["status"] == "ok" and r.features()["recorded"] == "summary"
 
 
-def test_policy_failures_records_failing_sequences_in_full(tmp_path: Path) -> None:
-    rec = make_recorder("failures", tmp_path)
+def test_policy_failures_asks_for_a_full_recording_of_failing_sequences(tmp_path: Path) -> None:
     seq = simulated_sequence("bad-seq")
-    drive(rec, seq, status="rejected", reason="target too far")
-    r = open_recording(tmp_path / "bad-seq.rrd")
+    first = make_recorder("failures", tmp_path)
+    failed = drive(first, seq, status="rejected", reason="target too far")
+    assert first.wants_full is True
+    summary = open_recording(first.path)  # a summary is there even if no second run follows
+    assert summary.result()["status"] == "rejected" and "/frames/raw" not in summary.entities()
+    # The second run ends "ok", but the full recording keeps the record it was given.
+    again = make_recorder("full", tmp_path, result=failed)
+    drive(again, seq, status="ok")
+    assert again.path == first.path
+    r = open_recording(again.path)
     assert np.array_equal(r.cube("frames/raw"), seq.frames)
-    assert r.result()["reason"] == "target too far"
+    assert r.result()["status"] == "rejected" and r.result()["reason"] == "target too far"
     assert r.features()["recorded"] == "full"
+    with pytest.raises(ValueError):
+        make_recorder("summary", tmp_path, result=failed)
 
 
-def test_policy_failures_records_anomalous_ok_sequences_in_full(tmp_path: Path) -> None:
-    rec = make_recorder("failures", tmp_path)
-    drive(rec, simulated_sequence("hot-seq", amplitude=6000.0))  # clipped at 4095
+def test_failures_policy_records_anomalous_ok_sequences_in_full(tmp_path: Path) -> None:
+    process, config, _ = _pipeline()
+    seq = simulated_sequence("hot-seq", amplitude=6000.0)  # clipped at 4095
+    result = process_recorded(seq, config, "failures", tmp_path)
+    assert result.status == "ok"
     r = open_recording(tmp_path / "hot-seq.rrd")
     feats = r.features()
     assert feats["saturated_fraction"] > 0 and feats["anomalous"]
     assert "/frames/raw" in r.entities() and feats["recorded"] == "full"
 
 
-def test_failures_replay_reruns_only_failing_sequences(tmp_path: Path) -> None:
+def test_failures_policy_reruns_only_failing_sequences(tmp_path: Path) -> None:
     process, config, seq = _pipeline()
-    ok_rec = make_recorder("failures", tmp_path, failures_mode="replay")
-    assert ok_rec.enabled is False  # the first run is as cheap as an unrecorded one
-    process(seq, config, recorder=ok_rec)
-    assert "/frames/raw" not in open_recording(ok_rec.path).entities()
+    process_recorded(seq, config, "failures", tmp_path)
+    assert "/frames/raw" not in open_recording(tmp_path / f"{seq.seq_id}.rrd").entities()
     bad = seq.replace(seq_id="far-target", target_xy=(10.0, 10.0))  # no star near: rejected
-    bad_rec = make_recorder("failures", tmp_path, failures_mode="replay")
-    result = process(bad, config, recorder=bad_rec)
+    result = process_recorded(bad, config, "failures", tmp_path)
     assert result.status == "rejected"
-    r = open_recording(bad_rec.path)
+    r = open_recording(tmp_path / "far-target.rrd")
     assert np.array_equal(r.cube("frames/raw"), bad.frames)
     assert r.result() == json.loads(result.to_json())  # the first run's record, not the replay's
     assert r.features()["recorded"] == "full"
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        [f"{seq.seq_id}.rrd", "far-target.rrd"])
 
 
 def test_error_status_is_recorded(tmp_path: Path) -> None:
@@ -304,25 +306,16 @@ def test_error_status_is_recorded(tmp_path: Path) -> None:
     rec.stage("raw", frames=seq.frames, times=seq.times)
     rec.log("error: RuntimeError: boom", "ERROR")
     rec.end(SequenceResult(seq.seq_id, "error", "RuntimeError: boom"))
+    assert rec.wants_full
     r = open_recording(tmp_path / "err-seq.rrd")
     assert r.result()["status"] == "error"
     assert r.log().level.tolist() == ["ERROR"]
     assert not [p for p in tmp_path.iterdir() if p.name != "err-seq.rrd"]
 
 
-def test_compact_storage_is_exact_for_integer_valued_floats() -> None:
-    ints = np.arange(-5, 5, dtype=np.float32).reshape(1, 2, 5)
-    assert compact_exact(ints).dtype == np.int16
-    frac = ints + np.float32(0.123456)
-    out = compact_exact(frac)
-    assert out.dtype == np.float32 and np.max(np.abs(out - frac)) <= 2.0**-11
-
-
 def test_noise_cubes_are_stored_as_scaled_integers_and_read_back(
         full_run: dict[str, Any]) -> None:
     """Eq. 4 mask: uint16 sums with meter = C_i, bit-exact; denoised, segmented within 2**-11."""
-    from rerun.chunk import RrdReader
-
     r = open_recording(full_run["path"])
     noise, segment = full_run["mem"].stages["noise"][0], full_run["mem"].stages["segment"][0]
     counts = frame_scale(noise["mask"].shape[0], noise["n_s"], noise["method"])
@@ -337,23 +330,6 @@ def test_noise_cubes_are_stored_as_scaled_integers_and_read_back(
     assert meters == counts.tolist()
     fmt = df["/frames/noise_mask:DepthImage:format"].iloc[0][0]
     assert int(fmt["channel_datatype"]) == 8  # U16 (Rerun ChannelDatatype code)
-
-
-def test_scaled_uint16_refuses_what_it_cannot_hold() -> None:
-    c = np.array([18, 17], np.float32)
-    sums = np.array([[[1, 2, 0]], [[3, 65535, 7]]], np.float32)
-    cube = sums / c[:, None, None]
-    out = scaled_uint16(cube, c)
-    assert out is not None and np.array_equal(out, sums.astype(np.uint16))
-    assert scaled_uint16(cube * 2, c) is None          # beyond 65535 / C_i
-    assert scaled_uint16(-cube - 1, c) is None         # negative
-    assert scaled_uint16(cube + 0.01, c) is None       # not a ratio with these C_i
-    nan = cube.copy()
-    nan[1, 0, 2] = np.nan
-    assert scaled_uint16(nan, c) is None
-    assert frame_scale(24, 5, "eq4").tolist()[:3] == [18.0, 17.0, 16.0]
-    assert frame_scale(24, 5, "eq1").tolist() == [24.0] * 24
-    assert frame_scale(24, 5, "other") is None and frame_scale(4, 5, "eq4") is None
 
 
 def test_unscalable_noise_cube_falls_back_to_floats(tmp_path: Path) -> None:
@@ -388,7 +364,6 @@ def test_recorders_leave_no_rerun_threads_behind(tmp_path: Path) -> None:
         for policy in ("full", "summary"):
             drive(make_recorder(policy, tmp_path / f"{policy}-{k}"), seq)
     assert tasks() <= before + 1
-    from rerun.chunk import RrdReader
 
     assert RrdReader(tmp_path / "full-3" / "threads.rrd").blueprints()
 
@@ -397,7 +372,7 @@ def test_recorders_leave_no_rerun_threads_behind(tmp_path: Path) -> None:
 def test_summarize_folder_gives_one_row_per_recording(tmp_path: Path) -> None:
     statuses = {"s-a": "ok", "s-b": "no_star", "s-c": "ok"}
     for k, (name, status) in enumerate(statuses.items()):
-        drive(make_recorder("failures", tmp_path), simulated_sequence(name, seed=k),
+        drive(make_recorder("full", tmp_path), simulated_sequence(name, seed=k),
               status=status, reason="" if status == "ok" else "nothing found")
     (tmp_path / ".s-d.rrd.host-1-ab.tmp").write_bytes(b"RRF2 torn")  # a crashed writer's leftover
     table = summarize(tmp_path)
@@ -417,7 +392,6 @@ def test_summarize_engines_agree_on_streamed_and_encoded_files(tmp_path: Path) -
     chunks, server = (summarize(tmp_path, engine=e) for e in ("chunks", "server"))
     assert chunks.sequence.tolist() == ["e-full", "e-summary"]
     columns = ["sequence", "status", "recorded", "background", "residual_rms"]
-    pd = pytest.importorskip("pandas")
     pd.testing.assert_frame_equal(chunks[columns].reset_index(drop=True),
                                   server[columns].reset_index(drop=True), check_dtype=False)
 
@@ -432,8 +406,6 @@ def _embedded_rrd(html: str) -> bytes:
 
 
 def test_notebook_html_inlines_the_recording_and_its_blueprint(tmp_path: Path) -> None:
-    from rerun.chunk import RrdReader
-
     from viz.notebook import recording_html
 
     rec = make_recorder("full", tmp_path)  # summary-only files carry no blueprint
@@ -448,8 +420,9 @@ def test_notebook_html_inlines_the_recording_and_its_blueprint(tmp_path: Path) -
 
 
 def test_notebook_show_persists_in_a_headless_saved_notebook(tmp_path: Path) -> None:
-    nbformat = pytest.importorskip("nbformat")
-    nbclient = pytest.importorskip("nbclient")
+    import nbclient
+    import nbformat
+
     rec = make_recorder("summary", tmp_path)
     drive(rec, simulated_sequence("nb-saved"))
     nb = nbformat.v4.new_notebook()

@@ -7,23 +7,19 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
-import pytest
+from viz import summarize
+from viz.readers import Recording
+from viz.summary_table import recording_paths
 
-pytest.importorskip("rerun")
-
-from viz import summarize  # noqa: E402
-from viz.readers import Recording, recording_paths  # noqa: E402
-
-SCRIPT = textwrap.dedent(
+WRITER = textwrap.dedent(
     """
     import sys, time
     import viz
     from viz.synthetic import simulated_sequence
 
-    seq = simulated_sequence("killed-seq")
+    seq = simulated_sequence(sys.argv[2])
     rec = viz.make_recorder("full", sys.argv[1])
     rec.begin(seq, None)
     rec.stage("raw", frames=seq.frames, times=seq.times)
@@ -34,18 +30,24 @@ SCRIPT = textwrap.dedent(
     """
 )
 
+def _start_writer(folder: Path, seq_id: str) -> subprocess.Popen[str]:
+    """A full recorder in another process, stopped inside a stage with its temporary open."""
+    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(folder), seq_id],
+                            stdout=subprocess.PIPE, text=True)
+    line = proc.stdout.readline()
+    assert line.strip() == "inside stage", line
+    return proc
+
+
+def _kill(proc: subprocess.Popen[str]) -> None:
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=10)
+    proc.stdout.close()
+
 
 def test_sigkill_mid_sequence_leaves_only_the_temp_file(tmp_path: Path) -> None:
-    proc = subprocess.Popen([sys.executable, "-c", SCRIPT, str(tmp_path)],
-                            stdout=subprocess.PIPE, text=True)
-    try:
-        line = proc.stdout.readline()
-        assert line.strip() == "inside stage", line
-        time.sleep(0.3)
-        os.kill(proc.pid, signal.SIGKILL)
-    finally:
-        proc.wait(timeout=10)
-        proc.stdout.close()
+    proc = _start_writer(tmp_path, "killed-seq")
+    _kill(proc)
     assert proc.returncode == -signal.SIGKILL
     assert not (tmp_path / "killed-seq.rrd").exists()
     (tmp,) = tmp_path.glob(".killed-seq.rrd.*.tmp")

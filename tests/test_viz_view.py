@@ -10,13 +10,9 @@ import time
 import urllib.request
 from pathlib import Path
 
-import pytest
-
-pytest.importorskip("rerun")
-
-from viz import make_recorder  # noqa: E402
-from viz.synthetic import drive, simulated_sequence  # noqa: E402
-from viz.view import viewer_url  # noqa: E402
+from viz import make_recorder
+from viz.synthetic import drive, simulated_sequence
+from viz.view import viewer_url
 
 # Runs the ``view`` sub-command exactly as ``giirs view`` does, without importing the other
 # command modules (some may not exist yet in a partial checkout).

@@ -2,7 +2,7 @@
 
 The ``failures`` policy records a sequence in full when its status is not ok *or* when these
 features say it looks anomalous even though the pipeline was satisfied; the same features are
-stored at ``summary/features`` in every recording so that :func:`viz.readers.summarize` can
+stored at ``summary/features`` in every recording so that :func:`viz.summary_table.summarize` can
 tabulate them without decoding any image.
 """
 
@@ -55,9 +55,8 @@ DEFAULT_THRESHOLDS = AnomalyThresholds()
 def robust_range(cube: np.ndarray, lo_pct: float, hi_pct: float) -> tuple[float, float]:
     """A display range from percentiles of a subsample, always covering 0 and non-empty.
 
-    Subsampling (every 3rd frame, every 8th row and column: ~11k pixels of a 24-frame cube)
-    keeps this well under a millisecond; the range only steers the viewer's colormap, it is
-    not a measurement.
+    A subsample (every 3rd frame, every 8th row and column: ~11k pixels of a 24-frame cube)
+    is enough: the range only steers the viewer's colormap, it is not a measurement.
 
     Parameters
     ----------
@@ -85,7 +84,7 @@ def robust_range(cube: np.ndarray, lo_pct: float, hi_pct: float) -> tuple[float,
 
 
 class FeatureAccumulator:
-    """Collects anomaly features as the stages arrive (a few milliseconds per sequence).
+    """Collects anomaly features as the stages arrive, from subsamples of the payloads.
 
     Parameters
     ----------
@@ -107,8 +106,8 @@ class FeatureAccumulator:
     def from_sequence(self, sequence: Any) -> None:
         """The cheapest features straight from the sequence (used when no stage is sent).
 
-        Only the background, from a 1/256 subsample (about 0.1 ms); the pipeline's own result
-        supplies the saturated fraction and the noise level.
+        Only the background, from a 1/256 subsample; the pipeline's own result supplies the
+        saturated fraction and the noise level.
         """
         frames = getattr(sequence, "frames", None)
         if frames is not None:
@@ -120,8 +119,8 @@ class FeatureAccumulator:
         if frames is None:
             return
         frames = np.asarray(frames)
-        # Every 4th frame/row/column: a median of ~33k pixels is stable to a count and costs
-        # ~1 ms, where the full-cube median would cost ~30 ms.
+        # Every 4th frame/row/column: a median of ~33k pixels is stable to a count, at a
+        # small fraction of the full cube's cost.
         self.values["background"] = float(np.median(frames[::4, ::4, ::4]))
         self.values["saturated_fraction"] = float(
             np.count_nonzero(frames >= instrument.SATURATION_COUNTS) / frames.size)

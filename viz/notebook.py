@@ -1,6 +1,6 @@
 """Show a giirs recording inside a Jupyter notebook, with the data kept in the saved notebook.
 
-Trade-off (measured, see ``docs/viz.md`` and the notes on Rerun 0.41):
+Trade-off (see ``docs/viz.md`` and the notes on Rerun 0.41):
 
 - ``rr.notebook.Viewer`` / ``rec.notebook_show`` (the anywidget viewer) is interactive and
   streams live, but it saves **no data** in the ``.ipynb``: data waits in the kernel until a
