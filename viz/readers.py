@@ -7,7 +7,16 @@ into arrays and tables here. This needs only pyarrow (no datafusion) and keeps e
 frame). With a footer, the reader's chunk manifest lets a filtered read (``contents=``) load
 only the matching chunks, never the images.
 
-Footerless files (a writer killed between two messages) are read front to back.
+Damaged files are read as far as they go:
+
+- **footerless** (its writer was killed between two messages): every chunk is read, front
+  to back;
+- **cut mid-message** (a copy cut short, a full disk, a writer killed inside a write):
+  ``RrdReader`` refuses the whole file, so the complete messages are first copied out with
+  Rerun's own repair tool, ``rerun rrd merge --continue-on-error`` (the binary that ships
+  with rerun-sdk), into a temporary file that is read instead. The recording then has
+  ``salvaged = True`` and a :class:`RuntimeWarning` says what happened; whatever was after
+  the cut is missing.
 
 Many recordings at once: :func:`viz.summary_table.summarize`.
 """
@@ -17,6 +26,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import subprocess
+import tempfile
 import warnings
 from pathlib import Path
 from typing import Any
@@ -29,9 +40,34 @@ from viz.rows import EntityRows, decode, first_value, py
 
 __all__ = ["Recording", "open_recording"]
 
+#: Size of an RRD file with no message (file header and an empty footer), bytes: what
+#: ``rerun rrd merge`` writes when it finds nothing to keep.
+_EMPTY_RRD_BYTES = 60
+
+
 def _entity(path: str) -> str:
     """Normalise an entity path to Rerun's form with a leading slash."""
     return "/" + str(path).strip("/")
+
+
+def _salvage(path: Path, folder: Path, error: Exception) -> Path:
+    """Copy the complete messages of a file cut mid-message into ``folder``; return the copy.
+
+    Raises
+    ------
+    ValueError
+        When nothing could be salvaged (not an RRD file, or cut inside its header).
+    """
+    from viz.view import rerun_binary
+
+    copy = folder / "salvaged.rrd"
+    proc = subprocess.run([rerun_binary(), "rrd", "merge", "--continue-on-error", str(path),
+                           "-o", str(copy)], stdin=subprocess.DEVNULL, capture_output=True,
+                          check=False)
+    # An empty result is an RRD header alone: nothing before the cut was a whole message.
+    if proc.returncode != 0 or not copy.is_file() or copy.stat().st_size <= _EMPTY_RRD_BYTES:
+        raise ValueError(f"{path}: not a readable Rerun recording ({error})") from error
+    return copy
 
 
 class Recording:
@@ -40,7 +76,7 @@ class Recording:
     Parameters
     ----------
     path : path-like
-        A ``.rrd`` file (complete, or footerless after a crash: every whole chunk is read).
+        A ``.rrd`` file: complete, footerless or cut mid-message (see the module docstring).
     contents : str or None
         Entity filter for the chunk stream (e.g. ``"/summary/**"``); None reads everything.
 
@@ -49,12 +85,30 @@ class Recording:
     path : Path
     recording_id : str or None
         The recording id (giirs uses the sequence id).
+    salvaged : bool
+        True when the file was cut mid-message and only the messages before the cut were read.
+
+    Raises
+    ------
+    ValueError
+        For a missing file, or one that holds no readable message at all.
     """
 
     def __init__(self, path: str | os.PathLike[str], contents: str | None = None) -> None:
         self.path = Path(path)
+        self.salvaged = False
         self._entities: dict[str, EntityRows] = {}
-        self.recording_id = self._load(self.path, contents)
+        try:
+            self.recording_id = self._load(self.path, contents)
+        except RuntimeError as exc:  # cut mid-message: RrdReader reads none of it
+            with tempfile.TemporaryDirectory(prefix="giirs-salvage-") as tmp:
+                copy = _salvage(self.path, Path(tmp), exc)
+                self._entities = {}
+                self.recording_id = self._load(copy, contents)
+            self.salvaged = True
+            warnings.warn(f"{self.path}: the file ends inside a message ({exc}); read the "
+                          f"{len(self._entities)} entities written before it", RuntimeWarning,
+                          stacklevel=2)
 
     def _load(self, path: Path, contents: str | None) -> str | None:
         """Read the chunks of ``path`` into ``self._entities``; return the recording id."""
@@ -290,7 +344,9 @@ def open_recording(path: str | os.PathLike[str]) -> Recording:
     Parameters
     ----------
     path : path-like
-        The recording (footerless files from a crash are read as far as they go).
+        The recording. A footerless file is read whole; a file cut mid-message is read up to
+        the last complete message before the cut, with a :class:`RuntimeWarning` and
+        ``salvaged = True`` (see :mod:`viz.readers`).
 
     Returns
     -------

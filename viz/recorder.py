@@ -3,7 +3,8 @@
 One ``.rrd`` per sequence, written through an explicit :class:`rerun.RecordingStream` (never
 the global one) or, for a summary, encoded from ready chunks; always under a temporary name of
 its writer, renamed into place once the file's footer is written, so a crash never leaves a
-half-written ``<seqid>.rrd``.
+half-written ``<seqid>.rrd``. The first recorder of a process that writes into a folder
+deletes the temporaries that dead writers left there (:func:`prepare_folder`).
 
 The policies (their one definition is ``giirs.recorder.POLICY_HELP``):
 
@@ -30,7 +31,7 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from giirs.outputs import safe_name, temporary_path
+from giirs.outputs import remove_stale_temporaries, safe_name, temporary_path
 from giirs.recorder import POLICIES
 from viz import features as feat
 from viz.chunks import log_chunk, property_chunks, sequence_properties, summary_chunks
@@ -45,6 +46,9 @@ APPLICATION_ID = "giirs"
 
 #: The policies that write a file (all but "off").
 _WRITING = tuple(p for p in POLICIES if p != "off")
+
+#: Folders this process has prepared (see :func:`prepare_folder`).
+_PREPARED: set[str] = set()
 
 
 def final_path_for(out_dir: str | os.PathLike[str], seq_id: str) -> Path:
@@ -87,9 +91,27 @@ def tmp_path_for(out_dir: str | os.PathLike[str], seq_id: str) -> Path:
 
 
 def prepare_folder(out_dir: str | os.PathLike[str]) -> Path:
-    """Create the recordings folder if needed."""
+    """Create the recordings folder; the first time in a process, clean it of dead writers.
+
+    Writers killed midway (SIGKILL, a lost node) leave their temporaries behind; this
+    deletes those whose writer is gone (:func:`giirs.outputs.remove_stale_temporaries`),
+    never one whose process still runs. Once per folder and process, so a batch lists the
+    folder once, not once per sequence.
+
+    Parameters
+    ----------
+    out_dir : path-like
+
+    Returns
+    -------
+    Path
+    """
     folder = Path(out_dir)
     folder.mkdir(parents=True, exist_ok=True)
+    key = os.path.abspath(folder)
+    if key not in _PREPARED:
+        remove_stale_temporaries(folder)
+        _PREPARED.add(key)
     return folder
 
 
