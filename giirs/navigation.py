@@ -9,11 +9,17 @@ pixels and in microradians (psi = 56 microrad per pixel).
 
 from __future__ import annotations
 
+import math
+
 from giirs import instrument
 from giirs.catalog.loaders import GuideCatalog, default_catalog
-from giirs.recognition import predict_field
+from giirs.field import predict_field
 
-__all__ = ["navigation_offset", "predicted_position"]
+__all__ = ["SEARCH_MARGIN_PX", "navigation_offset", "predicted_position"]
+
+#: How far outside the frame :func:`predicted_position` looks for the star, pixels: well
+#: beyond any pointing error, so that a far-off prediction is still reported.
+SEARCH_MARGIN_PX = 200.0
 
 
 def navigation_offset(
@@ -51,28 +57,24 @@ def navigation_offset(
     }
 
 
-def predicted_position(
-    hip: int,
-    *,
-    los_ra: float,
-    los_dec: float,
-    date_obs: str,
-    t_ref: float,
-    sat_lon: float = instrument.FY4A_LONGITUDE_DEG,
-    catalog: GuideCatalog | None = None,
-) -> tuple[float, float]:
+def predicted_position(hip: int, *, los_ra: float, los_dec: float, date_obs: str, t_ref: float,
+                       sat_lon: float = instrument.FY4A_LONGITUDE_DEG,
+                       catalog: GuideCatalog | None = None) -> tuple[float, float]:
     """Predicted pixel position of Hipparcos star ``hip`` at t_ref (nominal line of sight).
+
+    Parameters are those of :func:`giirs.field.predict_field` (the star, of any magnitude,
+    must be within :data:`SEARCH_MARGIN_PX` of the frame).
 
     Raises
     ------
     KeyError
-        If the star is not within the frame (plus a 200 px margin) or not in the catalogue.
+        If the star is not within the frame (plus the margin) or not in the catalogue.
     """
     catalog = catalog if catalog is not None else default_catalog()
     catalog.index_of(hip)  # KeyError for unknown stars
     field = predict_field(los_ra, los_dec, date_obs, t_ref, sat_lon=sat_lon, catalog=catalog,
-                          mag_limit=100.0, margin_px=200.0)
-    where = (field.hip == int(hip)).nonzero()[0]
-    if where.size == 0:
+                          mag_limit=math.inf, margin_px=SEARCH_MARGIN_PX)
+    k = field.index_of(hip)
+    if k is None:
         raise KeyError(f"HIP {hip} is not near the field of LOS ({los_ra}, {los_dec})")
-    return float(field.x[where[0]]), float(field.y[where[0]])
+    return float(field.x[k]), float(field.y[k])

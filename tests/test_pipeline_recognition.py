@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from giirs import instrument
+from giirs.field import predict_field
 from giirs.pipeline import PipelineConfig, process
-from giirs.recognition import predict_field
 from giirs.simulate import SkyStar, multi_star_scene
 
 # The paper's nine-star field (Fig. 7 and 14).
@@ -63,3 +63,51 @@ def test_unknown_target_is_not_recognised():
     assert result.status == "not_recognised"
     assert result.target is None and len(result.stars) >= 3
     assert result.reason
+
+
+#: Sirius: a real Hipparcos star, 16 deg south of the nine-star field.
+SIRIUS = 32349
+
+
+def _single_star_scene(target_hip=None, error_px=(3.0, -2.0)):
+    """The brightest star of the nine-star field alone (the others not rendered), the
+    instrument off by ``error_px``, with ``target_hip`` (default: the star's own) as TARGHIP."""
+    _, _, stars, target = _field_scene(error_px=error_px)
+    star = stars[target]
+    if target_hip is None:
+        target_hip = int(star.catalog_id.split()[1])
+    d_ra = math.degrees(error_px[0] * instrument.PIXEL_ANGLE_RAD) / math.cos(math.radians(LOS_DEC))
+    d_dec = math.degrees(error_px[1] * instrument.PIXEL_ANGLE_RAD)
+    seq, truth = multi_star_scene([star], los_ra=LOS_RA + d_ra, los_dec=LOS_DEC + d_dec,
+                                  sigma_n=6.0, seed=1, date_obs=DATE, target=None,
+                                  target_hip=target_hip)
+    return seq.replace(los_ra=LOS_RA, los_dec=LOS_DEC), star
+
+
+def test_paper_single_star_rule_measures_the_offset():
+    seq, star = _single_star_scene()
+    result = process(seq, PipelineConfig.paper())
+    assert len(result.stars) == 1
+    assert result.status == "ok", result.reason
+    assert result.stars[0].catalog_id == star.catalog_id
+    nav = result.extra["navigation"]
+    # The fitted position at t_ref is good to ~0.05 px at sigma_n = 6 (Table 6), and the
+    # simulation projects the same apparent place as the prediction: the offset is the
+    # pointing error to within 0.15 px.
+    assert nav["dx_px"] == pytest.approx(3.0, abs=0.15)
+    assert nav["dy_px"] == pytest.approx(-2.0, abs=0.15)
+
+
+@pytest.mark.parametrize("config", [PipelineConfig(), PipelineConfig.paper()],
+                         ids=["ours", "paper"])
+def test_single_star_with_targhip_outside_the_field_is_not_recognised(config):
+    seq, _ = _single_star_scene(SIRIUS)
+    result = process(seq, config)
+    assert len(result.stars) == 1
+    assert result.status == "not_recognised" and result.reason
+    assert result.target is None
+    assert "navigation" not in result.extra
+    if config.recognition_config().method == "paper":
+        assert f"HIP {SIRIUS}" in result.reason
+    record = result.to_dict()
+    assert record["status"] == "not_recognised" and record["target"] is None

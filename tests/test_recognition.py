@@ -6,22 +6,19 @@ import numpy as np
 import pytest
 from astropy import units as u
 from astropy.coordinates import SkyCoord
+from scipy.stats import binom
 
 from giirs import instrument, projection
 from giirs.catalog.loaders import GuideCatalog
+from giirs.field import catalog_distance_deg, image_distance_deg, predict_field
 from giirs.navigation import navigation_offset, predicted_position
-from giirs.recognition import (
-    Recognition,
-    RecognitionConfig,
-    catalog_distance_deg,
-    image_distance_deg,
-    predict_field,
-    recognise,
-    recognise_paper,
-)
+from giirs.recognition import METHODS, Recognition, RecognitionConfig, recognise
 from giirs.reproduce import table5
 
 DATE = "2021-03-15T04:00:00"
+PAPER = RecognitionConfig(method="paper")
+#: Sirius: a real Hipparcos star, 17 deg from the fields of these tests.
+SIRIUS = 32349
 
 
 def test_eq10_eq11():
@@ -29,10 +26,12 @@ def test_eq10_eq11():
     ra1, dec1 = rng.uniform(0, 360, 200), rng.uniform(-12, 12, 200)
     ra2, dec2 = ra1 + rng.normal(0, 0.5, 200), dec1 + rng.normal(0, 0.5, 200)
     ref = SkyCoord(ra1 * u.deg, dec1 * u.deg).separation(SkyCoord(ra2 * u.deg, dec2 * u.deg))
+    # Eq. 11's arccos loses precision at small angles: ~1e-8 rad at 0.5 deg, far below 1e-7 deg.
     assert np.allclose(catalog_distance_deg(ra1, dec1, ra2, dec2), ref.deg, atol=1e-7)
-    # Eq. 10: psi times the pixel distance; sqrt(2) px = 0.00454 deg (the paper's threshold).
-    assert image_distance_deg(0, 0, 1, 1) == pytest.approx(0.00454, abs=1e-5)
-    assert RecognitionConfig().match_tol_px == pytest.approx(np.sqrt(2), abs=1e-3)
+    # Eq. 10: psi times the pixel distance; sqrt(2) px is the paper's threshold, which it
+    # prints to five decimals (0.00454 deg).
+    assert image_distance_deg(0, 0, 1, 1) == pytest.approx(0.00454, abs=5e-6)
+    assert RecognitionConfig().match_tol_px == pytest.approx(np.sqrt(2), rel=5e-6 / 0.00454)
 
 
 @pytest.fixture(scope="module")
@@ -54,14 +53,13 @@ def test_prior_method_identifies_fields_with_1_to_9_stars(cases_by_n, n):
     assert not df.prior_wrong.any()
 
 
-def test_paper_method_on_its_own(cases_by_n):
+def test_paper_method_does_as_well_as_the_paper_reports(cases_by_n):
     cases = cases_by_n[3] + cases_by_n[5] + cases_by_n[2]
     df = table5.position_level(cases, seed=7, pointing_px=3.0)
-    assert df.paper_ok.mean() >= 0.8
-    # Single star: taken as the predicted one, whatever the catalogue says.
-    rec = recognise_paper(np.array([10.0]), np.array([20.0]), None, los_ra=100.0, los_dec=0.0,
-                          date_obs=DATE, t_ref=0.0, target_hip=12345)
-    assert rec.ok and rec.target == 0 and rec.identifications[0].catalog_id == "HIP 12345"
+    # The paper reports >= 93.75 % success for every star number; the failures a method that
+    # good shows on these cases stay within this count with 99 % probability.
+    allowed = binom.ppf(0.99, len(df), 1.0 - 0.9375)
+    assert (~df.paper_ok).sum() <= allowed, df
 
 
 def _toy_catalog(pixels, mags, los=(100.0, 0.0)):
@@ -131,3 +129,53 @@ def test_navigation_offset_and_prediction():
                               catalog=cat)
     # 2 s later the star has drifted ~2.6 px along +x; aberration adds ~1-2 px.
     assert 100 < x < 106 and abs(y - 150) < 3
+
+
+def test_paper_single_star_is_the_predicted_star_at_its_predicted_place():
+    cat = _toy_catalog([(128, 165), (60, 40)], [5.0, 6.0])
+    field = predict_field(100.0, 0.0, DATE, 4.0, catalog=cat, margin_px=30)
+    k = field.index_of(1)
+    x, y = np.array([field.x[k] + 3.0]), np.array([field.y[k] - 2.0])
+    rec = recognise(x, y, None, los_ra=100.0, los_dec=0.0, date_obs=DATE, t_ref=4.0,
+                    target_hip=1, catalog=cat, config=PAPER)
+    assert rec.ok and rec.target == 0 and rec.reason == "single star taken as the predicted one"
+    ident = rec.identifications[0]
+    assert (ident.hip, ident.catalog_id, ident.magnitude) == (1, "HIP 1", 5.0)
+    # The navigation offset is measured against this: the prediction of the field itself.
+    assert (ident.predicted_x, ident.predicted_y) == (field.x[k], field.y[k])
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_single_star_with_targhip_outside_the_field_is_not_recognised(method):
+    rec = recognise(np.array([128.0]), np.array([165.0]), instrument.star_energy(np.array([5.0])),
+                    los_ra=100.0, los_dec=0.0, date_obs=DATE, t_ref=0.0, target_hip=SIRIUS,
+                    config=RecognitionConfig(method=method))
+    assert rec.status == "not_recognised" and rec.reason
+    assert rec.target is None and rec.identifications == ()
+    if method == "paper":
+        assert f"HIP {SIRIUS}" in rec.reason
+
+
+def test_paper_single_star_without_a_position_is_not_recognised():
+    cat = _toy_catalog([(128, 165)], [5.0])
+    rec = recognise(np.array([np.nan]), np.array([165.0]), None, los_ra=100.0, los_dec=0.0,
+                    date_obs=DATE, t_ref=0.0, target_hip=1, catalog=cat, config=PAPER)
+    assert rec.status == "not_recognised" and "finite position" in rec.reason
+    assert rec.identifications == ()
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_every_identification_is_finite(method):
+    # One, two and three stars (the three branches of the paper's method): an identification
+    # always carries a finite predicted position.
+    cat = _toy_catalog([(128, 165), (150, 200), (90, 120)], [5.0, 5.5, 6.0])
+    field = predict_field(100.0, 0.0, DATE, 0.0, catalog=cat, margin_px=30)
+    for n in (1, 2, 3):
+        x, y = field.x[:n] + 2.0, field.y[:n] - 1.0
+        rec = recognise(x, y, instrument.star_energy(field.magnitude[:n]), los_ra=100.0,
+                        los_dec=0.0, date_obs=DATE, t_ref=0.0, target_hip=int(field.hip[0]),
+                        catalog=cat, config=RecognitionConfig(method=method))
+        assert rec.ok, (n, rec.reason)
+        assert rec.target == 0
+        for ident in rec.identifications:
+            assert np.isfinite([ident.predicted_x, ident.predicted_y, ident.magnitude]).all()

@@ -20,7 +20,6 @@ ascension and y (1.06 deg, 330 px) along declination (DESIGN.md section 1).
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -33,13 +32,13 @@ from giirs import instrument
 from giirs.catalog.apparent import apparent_radec
 from giirs.catalog.double_stars import merge_double_stars
 from giirs.catalog.loaders import GuideCatalog, default_catalog
+from giirs.field import CatalogStars
 from giirs.reproduce import Reproduction
 
 __all__ = [
     "PAPER_TABLE2",
     "FIELD_WIDTH_DEG",
     "FIELD_HEIGHT_DEG",
-    "ObservableStars",
     "observable_stars",
     "constellations",
     "merged_observable",
@@ -59,20 +58,6 @@ FIELD_HEIGHT_DEG: float = float(np.degrees(instrument.N_Y * instrument.PIXEL_ANG
 DATE_OBS = "2020-01-01T00:00:00"
 
 
-@dataclasses.dataclass(frozen=True)
-class ObservableStars:
-    """Observable stars: catalogue rows and apparent positions (degrees)."""
-
-    rows: np.ndarray
-    hip: np.ndarray
-    ra: np.ndarray
-    dec: np.ndarray
-    mag: np.ndarray
-
-    def __len__(self) -> int:
-        return int(self.rows.size)
-
-
 def observable_stars(
     catalog: GuideCatalog | None = None,
     *,
@@ -80,15 +65,17 @@ def observable_stars(
     dec_limit: float = 11.5,
     band: str = "V",
     date_obs: str = DATE_OBS,
-) -> ObservableStars:
-    """Stars brighter than ``mag_limit`` with |apparent declination| <= ``dec_limit``."""
+) -> CatalogStars:
+    """Stars brighter than ``mag_limit`` with |apparent declination| <= ``dec_limit``, at their
+    apparent places at ``date_obs``."""
     catalog = catalog if catalog is not None else default_catalog()
     mag = catalog.magnitude(band)
     near = np.flatnonzero((mag < mag_limit) & (np.abs(catalog.dec) <= dec_limit + 0.1))
     ra, dec = apparent_radec(catalog.subset(near), date_obs)
     keep = np.abs(dec) <= dec_limit
     rows = near[keep]
-    return ObservableStars(rows, catalog.hip[rows], ra[keep], dec[keep], mag[rows])
+    return CatalogStars(rows=rows, hip=catalog.hip[rows], magnitude=mag[rows], ra=ra[keep],
+                        dec=dec[keep])
 
 
 def _components(ra: np.ndarray, dec: np.ndarray, w: float, h: float) -> np.ndarray:
@@ -225,7 +212,7 @@ def merged_observable(
     """
     obs = observable_stars(catalog, mag_limit=mag_limit + 0.5, dec_limit=dec_limit)
     sep = float(np.degrees(merge_px * instrument.PIXEL_ANGLE_RAD))
-    ra, dec, mag, src = merge_double_stars(obs.ra, obs.dec, obs.mag, sep)
+    ra, dec, mag, src = merge_double_stars(obs.ra, obs.dec, obs.magnitude, sep)
     keep = mag < mag_limit
     return ra[keep], dec[keep], mag[keep], obs.hip[src[keep]]
 

@@ -27,7 +27,8 @@ import pandas as pd
 
 from giirs import instrument, projection
 from giirs.catalog.loaders import default_catalog
-from giirs.recognition import RecognitionConfig, predict_field, recognise
+from giirs.field import predict_field
+from giirs.recognition import RecognitionConfig, recognise
 from giirs.reproduce import Reproduction
 from giirs.reproduce.table2 import constellations, merged_observable
 
