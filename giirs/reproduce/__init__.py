@@ -8,6 +8,12 @@ Each module ``giirs.reproduce.<name>`` defines
 which simulates (a small sample by default, the paper's full grid with ``full=True``), measures
 and returns a :class:`Reproduction`; ``Reproduction.write(out_dir)`` stores the markdown and CSV
 tables (and figures) next to each other. ``giirs reproduce NAME`` runs one of them.
+
+The single-star reproductions share their machinery: ``common`` evaluates a simulated sequence
+with every method into a record and runs many cases (in parallel, through the record cache of
+``cache``: versioned JSON in ``<out>/.cache``), ``tables`` turns records into table rows (the
+paper's figures beside ours), and ``sweep`` is the one pass of Tables 3, 4, 6, 7 and Fig. 15
+(cases, run, group, paper columns, notes). ``figures`` draws and saves their PNGs.
 """
 
 from __future__ import annotations

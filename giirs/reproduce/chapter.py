@@ -23,7 +23,7 @@ import pandas as pd
 from giirs.catalog.loaders import default_catalog
 from giirs.catalog.partition import ConeSearch, CubePartition
 from giirs.catalog.selection import equal_area_radius_deg, select_uniform
-from giirs.reproduce import Reproduction
+from giirs.reproduce import Reproduction, figures
 
 __all__ = ["TABLE_2_1", "eq_2_1", "magnitude_counts", "partition_stats", "run"]
 
@@ -124,12 +124,7 @@ def run(
 
 def _figures(out: Path, counts: pd.Series, before: np.ndarray, after: np.ndarray) -> dict:
     """Star counts vs magnitude (Table 2.1, Eq. 2.1) and Fig. 2.5 / 2.6 style histograms."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out.mkdir(parents=True, exist_ok=True)
+    plt = figures.pyplot()
     mags = np.array(list(TABLE_2_1))
     fig, ax = plt.subplots(figsize=(5, 3.5))
     ax.semilogy(mags, list(TABLE_2_1.values()), "o", label="Table 2.1 (SAO)")
@@ -139,10 +134,7 @@ def _figures(out: Path, counts: pd.Series, before: np.ndarray, after: np.ndarray
     ax.set_xlabel("limiting magnitude Mv")
     ax.set_ylabel("stars brighter, whole sky")
     ax.legend()
-    fig.tight_layout()
-    f1 = out / "chapter_star_counts.png"
-    fig.savefig(f1, dpi=120)
-    plt.close(fig)
+    f1 = figures.save(fig, out / "chapter_star_counts.png")
     fig, ax = plt.subplots(figsize=(5, 3.5))
     bins = np.arange(0, max(before.max(), after.max()) + 2) - 0.5
     ax.hist(before, bins=bins, density=True, histtype="step", label="before selection (Fig. 2.5)")
@@ -150,8 +142,5 @@ def _figures(out: Path, counts: pd.Series, before: np.ndarray, after: np.ndarray
     ax.set_xlabel("guide stars in a 12 x 12 deg field")
     ax.set_ylabel("probability")
     ax.legend()
-    fig.tight_layout()
-    f2 = out / "chapter_selection.png"
-    fig.savefig(f2, dpi=120)
-    plt.close(fig)
+    f2 = figures.save(fig, out / "chapter_selection.png")
     return {"star_counts": f1, "selection": f2}

@@ -1,5 +1,5 @@
-"""Shared evaluation runner of the detection and centroiding reproductions (Tables 3, 4, 6, 7,
-Fig. 15 and the limiting magnitude).
+"""Evaluating simulated sequences for the detection and centroiding reproductions (Tables 3, 4,
+6, 7, Fig. 15 and the limiting magnitude).
 
 One simulated sequence goes through every method and gives a :class:`SceneRecord`:
 
@@ -24,23 +24,21 @@ One simulated sequence goes through every method and gives a :class:`SceneRecord
 
 A method "reports the target" in a frame when it gives a finite estimate there; centroid errors
 are averaged over those frames only, and the frames and sequences missed are counted beside
-(:func:`centroid_table_rows`).
+(:func:`giirs.reproduce.tables.centroid_summary`).
 
 Cases run in parallel over ``workers`` processes (2 when there are >= 200 cases); each case has
 its own seed, and results are collected in case order, so the numbers do not depend on the
-number of workers. With ``cache_dir`` the records are kept in a pickle keyed by the case and a
-hash of the package's source, so the tables that share the paper's grid simulate it once.
+number of workers. With ``cache_dir`` the records are kept in a JSON file keyed by a hash of the
+package's source (:mod:`giirs.reproduce.cache`), so the tables that share the paper's grid
+simulate it once. The tables are made from the records in :mod:`giirs.reproduce.tables`.
 """
 
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import dataclasses
-import functools
-import hashlib
-import os
-import pickle
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -48,16 +46,10 @@ import numpy as np
 from tqdm import tqdm
 
 from giirs import instrument
-from giirs.evaluate import (
-    CentroidErrors,
-    DetectionCounts,
-    centroid_errors,
-    count_detections,
-    crlb_errors,
-    trajectory_crlb,
-)
+from giirs.evaluate import trajectory_crlb
 from giirs.gpi import GpiConfig, detect_gpi
 from giirs.pipeline import PipelineConfig, process
+from giirs.reproduce import cache
 from giirs.result import SequenceResult
 from giirs.sequence import Sequence as GiirsSequence
 from giirs.simulate import SingleStarCase, simulate_single_star
@@ -66,21 +58,13 @@ from giirs.truth import Truth
 __all__ = [
     "DETECTION_METHODS",
     "ESTIMATORS",
+    "RECORD_VERSION",
     "SceneRecord",
     "evaluate_scene",
     "evaluate_case",
     "run_cases",
     "run_parallel",
-    "detection_counts",
-    "centroid_summary",
-    "crlb_summary",
-    "pct",
-    "group_records",
-    "detection_rows",
-    "centroid_rows",
-    "rows_to_frame",
     "cache_dir_for",
-    "CentroidSummary",
 ]
 
 #: Detection methods evaluated by :func:`evaluate_scene`.
@@ -91,6 +75,11 @@ ESTIMATORS: tuple[str, ...] = ("com", "lsf", "psf", "com_ours")
 TARGET_MATCH_PX: float = 1.5
 #: Cases at or above which :func:`run_cases` uses two processes by default.
 PARALLEL_MIN_CASES: int = 200
+
+
+#: Version of the content of a :class:`SceneRecord` and of its JSON data; bump when either
+#: changes (it is part of the cache key, and a cache of another version is recomputed).
+RECORD_VERSION: int = 2
 
 
 @dataclasses.dataclass
@@ -106,10 +95,64 @@ class SceneRecord:
     status: dict[str, str]
     n_stars: dict[str, int] = dataclasses.field(default_factory=dict)
 
+    def to_json(self) -> dict[str, Any]:
+        """The record as JSON data (arrays by :func:`giirs.reproduce.cache.encode_array`)."""
+        return {
+            "key": self.key,
+            "truth": _encode_frames(self.truth),
+            "detections": {m: _encode_frames(f) for m, f in self.detections.items()},
+            "estimates": {e: cache.encode_array(a) for e, a in self.estimates.items()},
+            "crlb": cache.encode_array(self.crlb),
+            "true_xy": cache.encode_array(self.true_xy),
+            "status": self.status,
+            "n_stars": self.n_stars,
+        }
 
-def pct(value: float) -> float:
-    """A fraction as a percentage (NaN stays NaN)."""
-    return 100.0 * value
+    @classmethod
+    def from_json(cls, doc: Any) -> SceneRecord:
+        """The record of :meth:`to_json` data.
+
+        Raises
+        ------
+        ValueError
+            When ``doc`` is not such data (the caller then recomputes the case).
+        """
+        if not isinstance(doc, dict):
+            raise ValueError("a record is not an object")
+        key, status, n_stars = doc["key"], doc["status"], doc["n_stars"]
+        if not (isinstance(key, dict) and all(isinstance(v, int | float | str)
+                                              for v in key.values())):
+            raise ValueError("bad record key")
+        if not all(isinstance(v, str) for v in status.values()):
+            raise ValueError("bad record status")
+        if not all(isinstance(v, int) for v in n_stars.values()):
+            raise ValueError("bad star counts")
+        return cls(
+            key=key,
+            truth=_decode_frames(doc["truth"]),
+            detections={str(m): _decode_frames(f) for m, f in doc["detections"].items()},
+            estimates={str(e): cache.decode_array(a) for e, a in doc["estimates"].items()},
+            crlb=cache.decode_array(doc["crlb"]),
+            true_xy=cache.decode_array(doc["true_xy"]),
+            status=dict(status),
+            n_stars=dict(n_stars),
+        )
+
+
+def _encode_frames(frames: Sequence[np.ndarray]) -> dict[str, Any]:
+    """Per-frame (n, 2) position arrays as one encoded array and the count of each frame."""
+    xy = np.concatenate([np.asarray(f, float).reshape(-1, 2) for f in frames]) if frames \
+        else np.zeros((0, 2))
+    return {"counts": [len(f) for f in frames], "xy": cache.encode_array(xy)}
+
+
+def _decode_frames(doc: Any) -> list[np.ndarray]:
+    """The per-frame arrays of :func:`_encode_frames`."""
+    counts, xy = doc["counts"], cache.decode_array(doc["xy"])
+    if not (isinstance(counts, list) and all(isinstance(n, int) and n >= 0 for n in counts)
+            and xy.ndim == 2 and xy.shape[1] == 2 and sum(counts) == len(xy)):
+        raise ValueError("per-frame positions do not match their counts")
+    return np.split(xy, np.cumsum(counts)[:-1]) if counts else []
 
 
 def _truth_positions(truth: Truth, shape: tuple[int, int]) -> list[np.ndarray]:
@@ -251,46 +294,22 @@ def run_parallel(
     items = list(items)
     if workers is None:
         workers = 2 if len(items) >= PARALLEL_MIN_CASES else 1
-    bar = tqdm(total=len(items), desc=desc, disable=not progress, leave=False)
-    out = []
-    try:
+    with contextlib.ExitStack() as stack:
         if workers <= 1:
-            for item in items:
-                out.append(fn(item))
-                bar.update()
+            results = map(fn, items)
         else:
-            with concurrent.futures.ProcessPoolExecutor(max_workers=workers) as pool:
-                for rec in pool.map(fn, items, chunksize=4):
-                    out.append(rec)
-                    bar.update()
-    finally:
-        bar.close()
-    return out
+            pool = stack.enter_context(concurrent.futures.ProcessPoolExecutor(workers))
+            results = pool.map(fn, items, chunksize=4)
+        return list(tqdm(results, total=len(items), desc=desc, disable=not progress,
+                         leave=False))
 
 
-#: Bump when the content of a :class:`SceneRecord` changes (the cache key holds it).
-RECORD_VERSION: int = 1
+cache.source_hash(RECORD_VERSION)  # at import: the hash of the code this process runs
 
 
-@functools.lru_cache(maxsize=1)
-def _source_hash() -> str:
-    """Hash of the package's source as imported, so a cached record is stale once any module
-    outside ``giirs.reproduce`` changes (the reproduction modules only read the records; this
-    module's :data:`RECORD_VERSION` covers the record's content)."""
-    root = Path(__file__).resolve().parents[1]
-    h = hashlib.sha1(str(RECORD_VERSION).encode())
-    for path in sorted(root.rglob("*.py")):
-        if "reproduce" in path.relative_to(root).parts:
-            continue
-        h.update(path.read_bytes())
-    return h.hexdigest()[:12]
-
-
-_source_hash()  # at import: the hash of the code this process runs
-
-
-def _case_key(case: SingleStarCase) -> tuple:
-    return (case.index, case.magnitude, case.sigma_n, case.y_frac, case.seed)
+def _case_key(case: dict[str, Any]) -> tuple:
+    """Identity of a single-star case (``dataclasses.asdict`` of a SingleStarCase)."""
+    return tuple(case[name] for name in ("index", "magnitude", "sigma_n", "y_frac", "seed"))
 
 
 def _covers(rec: SceneRecord, methods: tuple[str, ...]) -> bool:
@@ -326,202 +345,26 @@ def run_cases(
     workers : int, optional
         Processes (default: 2 for >= 200 cases, else 1).
     cache_dir : Path, optional
-        Keep the records in ``cache_dir/records_<hash>.pkl`` and reuse them.
+        Keep the records in ``cache_dir/records_<key>.json`` and reuse them
+        (:mod:`giirs.reproduce.cache`; a damaged or outdated file is recomputed).
     """
     methods = tuple(methods)
-    cache: dict = {}
-    path = None
+    known: dict[tuple, SceneRecord] = {}
+    path = key = None
     if cache_dir is not None:
-        # GIIRS_RECORD_CACHE_KEY pins the key, so that a series of reproductions shares one set
-        # of records even if the source changes between them (the notes must then say so).
-        key = os.environ.get("GIIRS_RECORD_CACHE_KEY") or _source_hash()
-        path = Path(cache_dir) / f"records_{key}.pkl"
-        if path.exists():
-            try:
-                cache = pickle.loads(path.read_bytes())
-            except Exception:  # a truncated cache is recomputed, never trusted
-                cache = {}
-    todo = [c for c in cases
-            if _case_key(c) not in cache or not _covers(cache[_case_key(c)], methods)]
+        key = cache.cache_key(RECORD_VERSION)
+        path = cache.cache_path(cache_dir, key)
+        known = {_case_key(r.key): r
+                 for r in cache.read_cache(path, RECORD_VERSION, key, SceneRecord.from_json)}
+    keys = [_case_key(dataclasses.asdict(c)) for c in cases]
+    todo = [c for c, k in zip(cases, keys, strict=True)
+            if k not in known or not _covers(known[k], methods)]
     new = run_parallel(_CaseJob(methods), todo, progress=progress, workers=workers)
-    for case, rec in zip(todo, new, strict=True):
-        cache[_case_key(case)] = rec
+    for rec in new:
+        known[_case_key(rec.key)] = rec
     if path is not None and new:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        tmp.write_bytes(pickle.dumps(cache, protocol=pickle.HIGHEST_PROTOCOL))
-        tmp.replace(path)
-    return [cache[_case_key(c)] for c in cases]
-
-
-def detection_counts(records: Iterable[SceneRecord], method: str) -> DetectionCounts:
-    """TP / FP / FN of ``method`` summed over all frames of all records (DESIGN.md section 4)."""
-    total = DetectionCounts()
-    for rec in records:
-        total += count_detections(rec.detections[method], rec.truth)
-    return total
-
-
-@dataclasses.dataclass(frozen=True)
-class CentroidSummary:
-    """Centroid errors over the frames where the estimator reports the target, and misses."""
-
-    errors: CentroidErrors
-    frames_missed: int
-    frames_total: int
-    sequences_missed: int
-    sequences_total: int
-
-
-def centroid_summary(records: Sequence[SceneRecord], estimator: str) -> CentroidSummary:
-    """eps_x, eps_y, eps_o of ``estimator`` pooled over records, with missed frames/sequences.
-
-    Only frames whose true position is on the detector count; an estimator misses a frame when
-    it gives no finite position there, and a sequence when it misses all of its frames.
-    """
-    est, tru = [], []
-    missed = total = seq_missed = 0
-    for rec in records:
-        on = np.all(np.isfinite(rec.true_xy), axis=1)
-        e = rec.estimates[estimator][on]
-        ok = np.all(np.isfinite(e), axis=1)
-        est.append(e[ok])
-        tru.append(rec.true_xy[on][ok])
-        total += int(on.sum())
-        missed += int((~ok).sum())
-        seq_missed += int(not ok.any())
-    err = centroid_errors(np.concatenate(est) if est else np.zeros((0, 2)),
-                          np.concatenate(tru) if tru else np.zeros((0, 2)))
-    return CentroidSummary(err, missed, total, seq_missed, len(records))
-
-
-def crlb_summary(records: Sequence[SceneRecord]) -> CentroidErrors:
-    """The eps an efficient unbiased estimator would reach on all frames of the records."""
-    s = np.concatenate([r.crlb for r in records]) if records else np.zeros((0, 2))
-    s = s[np.all(np.isfinite(s), axis=1)]
-    return crlb_errors(s[:, 0], s[:, 1])
-
-
-def paper_columns(groups: Mapping[float, Any], axis: Sequence[float],
-                  table: Mapping[str, Mapping[str, Sequence[float]]]
-                  ) -> dict[str, dict[str, list[float]]]:
-    """The paper's figures for the columns of a run: ``table[method][metric]`` indexed by
-    ``axis`` (e.g. the paper's sigma_n values), picked at the group keys of the run.
-
-    Returns an empty dict when some group is not a column of the paper (a custom grid): the
-    tables then show our figures only.
-    """
-    if not set(groups) <= set(axis):
-        return {}
-    pos = [list(axis).index(key) for key in groups]
-    return {method: {metric: [values[p] for p in pos] for metric, values in metrics.items()}
-            for method, metrics in table.items()}
-
-
-def group_records(records: Sequence[SceneRecord], field: str) -> dict[float, list[SceneRecord]]:
-    """Records grouped by a case field (``"sigma_n"``, ``"magnitude"``, ``"y_frac"``), sorted."""
-    out: dict[float, list[SceneRecord]] = {}
-    for rec in records:
-        out.setdefault(float(rec.key[field]), []).append(rec)
-    return dict(sorted(out.items()))
-
-
-#: Row labels of the methods in the tables.
-METHOD_LABELS: dict[str, str] = {
-    "gpi": "GPI",
-    "gpi_seg": "GPI on Eq. 6 frames",
-    "paper": "Paper's method",
-    "ours": "Ours (stack + PSF fit)",
-    "com": "COM",
-    "lsf": "Paper's method (COM + LSF)",
-    "psf": "Ours (PSF fit)",
-    "com_ours": "COM on our tracks",
-}
-
-
-def detection_rows(
-    groups: dict[float, list[SceneRecord]],
-    methods: Sequence[str],
-    paper: dict[str, dict[str, Sequence[float]]],
-    column: Callable[[float], str],
-) -> dict[str, dict[str, float]]:
-    """Rows ``"<method> eps_p (paper)"``, ``"... (ours)"`` etc. of a detection table, in %.
-
-    ``paper[method]["eps_p"|"eps_r"]`` holds the paper's numbers in the order of ``groups``.
-    """
-    rows: dict[str, dict[str, float]] = {}
-    for method in methods:
-        label = METHOD_LABELS[method]
-        counts = {g: detection_counts(recs, method) for g, recs in groups.items()}
-        for ind in ("eps_p", "eps_r"):
-            if method in paper:
-                rows[f"{label} {ind} (paper)"] = {
-                    column(g): v for g, v in zip(groups, paper[method][ind], strict=False)}
-            tag = " (ours)" if method in paper else ""
-            rows[f"{label} {ind}{tag}"] = {
-                column(g): pct(c.precision if ind == "eps_p" else c.recall)
-                for g, c in counts.items()}
-        rows[f"{label} FP per frame"] = {
-            column(g): c.fp / max(sum(len(r.truth) for r in groups[g]), 1)
-            for g, c in counts.items()}
-    rows["sequences"] = {column(g): float(len(recs)) for g, recs in groups.items()}
-    return rows
-
-
-def centroid_rows(
-    groups: dict[float, list[SceneRecord]],
-    paper: dict[str, dict[str, Sequence[float]]],
-    column: Callable[[float], str],
-    estimators: Sequence[str] = ("com", "lsf", "psf", "com_ours"),
-) -> dict[str, dict[str, float]]:
-    """Rows of a centroiding table (eps_x, eps_y, eps_o per estimator, CRLB, ratio, misses)."""
-    rows: dict[str, dict[str, float]] = {}
-    summaries = {e: {g: centroid_summary(recs, e) for g, recs in groups.items()}
-                 for e in estimators}
-    bounds = {g: crlb_summary(recs) for g, recs in groups.items()}
-    for est in estimators:
-        label = METHOD_LABELS[est]
-        for ind in ("eps_x", "eps_y", "eps_o"):
-            if est in paper:
-                rows[f"{label} {ind} (paper)"] = {
-                    column(g): v for g, v in zip(groups, paper[est][ind], strict=False)}
-            tag = " (ours)" if est in paper else ""
-            rows[f"{label} {ind}{tag}"] = {
-                column(g): getattr(s.errors, ind) for g, s in summaries[est].items()}
-    for ind in ("eps_x", "eps_y", "eps_o"):
-        rows[f"CRLB {ind}"] = {column(g): getattr(b, ind) for g, b in bounds.items()}
-    if "psf" in estimators:
-        rows["Ours eps_o / CRLB eps_o"] = {
-            column(g): summaries["psf"][g].errors.eps_o / bounds[g].eps_o for g in groups}
-    if "lsf" in estimators:
-        rows["Paper's method eps_o / CRLB eps_o"] = {
-            column(g): summaries["lsf"][g].errors.eps_o / bounds[g].eps_o for g in groups}
-    for est in estimators:
-        label = METHOD_LABELS[est]
-        rows[f"{label}: frames missed"] = {
-            column(g): float(s.frames_missed) for g, s in summaries[est].items()}
-        rows[f"{label}: sequences missed"] = {
-            column(g): float(s.sequences_missed) for g, s in summaries[est].items()}
-    rows["frames"] = {column(g): float(summaries[estimators[0]][g].frames_total) for g in groups}
-    rows["sequences"] = {column(g): float(len(recs)) for g, recs in groups.items()}
-    return rows
-
-
-def _is_count_row(name: str) -> bool:
-    return name in ("sequences", "frames") or name.endswith("missed")
-
-
-def rows_to_frame(rows: dict[str, dict[str, float]], index_name: str = "row"):
-    """A DataFrame with one row per entry of ``rows`` (columns in first-seen order); count rows
-    (sequences, frames, misses) hold integers so that the markdown shows them as such."""
-    import pandas as pd
-
-    table = pd.DataFrame.from_dict(rows, orient="index").astype(object)
-    for name in table.index:
-        if _is_count_row(name):
-            table.loc[name] = [int(v) if v == v else v for v in table.loc[name]]
-    table.index.name = index_name
-    return table
+        cache.write_cache(path, RECORD_VERSION, key, (r.to_json() for r in known.values()))
+    return [known[k] for k in keys]
 
 
 def cache_dir_for(out_dir: Path | None) -> Path | None:

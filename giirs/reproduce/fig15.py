@@ -14,29 +14,27 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from giirs.reproduce import Reproduction
-from giirs.reproduce.common import cache_dir_for, centroid_summary, crlb_summary, run_cases
+from giirs.reproduce import figures
+from giirs.reproduce.sweep import Sample, Sweep
 from giirs.reproduce.table6 import CENTROID_METHODS, CENTROID_NOTES
+from giirs.reproduce.tables import centroid_summary, crlb_summary, group_records
 from giirs.simulate.subsets import PAPER_MAGNITUDES, PAPER_SIGMAS, PAPER_Y_FRACS, single_star_cases
 
-__all__ = ["fig15_table", "plot", "run"]
+__all__ = ["SWEEP", "fig15_table", "plot", "sample", "run"]
 
 _SERIES = (("lsf", "Paper's method (COM + LSF)"), ("psf", "Ours (PSF fit)"))
 
 
 def fig15_table(records) -> pd.DataFrame:
     """eps_o per (estimator, sigma_n) row and y-fraction column; CRLB rows included."""
-    cells: dict[tuple[str, float], dict[float, list]] = {}
-    for rec in records:
-        cells.setdefault((rec.key["sigma_n"], rec.key["y_frac"]), {}).setdefault(0, []).append(rec)
     rows: dict[str, dict[str, float]] = {}
-    for (sigma, frac), d in sorted(cells.items()):
-        recs = d[0]
-        for est, label in _SERIES:
-            rows.setdefault(f"{label}, sigma_n = {sigma:g}", {})[f"{frac:.2f}"] = (
-                centroid_summary(recs, est).errors.eps_o)
-        rows.setdefault(f"CRLB, sigma_n = {sigma:g}", {})[f"{frac:.2f}"] = (
-            crlb_summary(recs).eps_o)
+    for sigma, by_sigma in group_records(records, "sigma_n").items():
+        for frac, recs in group_records(by_sigma, "y_frac").items():
+            for est, label in _SERIES:
+                rows.setdefault(f"{label}, sigma_n = {sigma:g}", {})[f"{frac:.2f}"] = (
+                    centroid_summary(recs, est).errors.eps_o)
+            rows.setdefault(f"CRLB, sigma_n = {sigma:g}", {})[f"{frac:.2f}"] = (
+                crlb_summary(recs).eps_o)
     table = pd.DataFrame.from_dict(rows, orient="index")
     table.index.name = "eps_o (px) / initial y fraction"
     return table
@@ -44,11 +42,7 @@ def fig15_table(records) -> pd.DataFrame:
 
 def plot(table: pd.DataFrame, path: Path) -> Path:
     """Two panels (paper's method, ours) of eps_o vs the y fraction, one line per sigma_n."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = figures.pyplot()
     fracs = np.array([float(c) for c in table.columns])
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
     sigmas = sorted({float(i.rsplit("=", 1)[1]) for i in table.index})
@@ -66,49 +60,44 @@ def plot(table: pd.DataFrame, path: Path) -> Path:
     axes[0].set_ylabel("eps_o (px); dotted: CRLB")
     axes[1].legend(fontsize=8, ncol=2)
     fig.suptitle("Fig. 15: centroiding error vs initial y phase")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return figures.save(fig, path)
 
 
-def run(
-    *,
-    full: bool = False,
-    seed: int = 0,
-    out_dir: Path | None = None,
-    progress: bool = True,
-    y_step: int = 20,
-    magnitudes: tuple[float, ...] = (6.5,),
-    sigmas: tuple[float, ...] = PAPER_SIGMAS,
-    workers: int | None = None,
-) -> Reproduction:
-    """Reproduce Fig. 15.
+def sample(full: bool, seed: int, *, y_step: int = 20, magnitudes: tuple[float, ...] = (6.5,),
+           sigmas: tuple[float, ...] = PAPER_SIGMAS) -> Sample:
+    """The cases of Fig. 15: with ``full`` the whole grid, 100 y fractions x 6 sigma_n x
+    8 magnitudes pooled (4800 sequences).
 
     Parameters
     ----------
-    full : bool
-        The whole grid: 100 y fractions x 6 sigma_n x 8 magnitudes pooled (4800 sequences).
-        Otherwise every ``y_step``-th y fraction for ``magnitudes`` (default: M = 6.5 and 5
-        fractions, 30 sequences).
-    seed, out_dir, progress, workers
-        As in :func:`giirs.reproduce.table3.run`.
+    full, seed
+        As in :meth:`giirs.reproduce.sweep.Sweep.run`.
+    y_step : int
+        Every ``y_step``-th y fraction when not ``full`` (default 20: 5 fractions).
+    magnitudes, sigmas : tuple of float
+        Magnitudes pooled per point (default M = 6.5: 30 sequences) and noise levels, when
+        not ``full``.
     """
+    step = 1 if full else y_step
     if full:
-        magnitudes, step = PAPER_MAGNITUDES, 1
-    else:
-        step = y_step
+        magnitudes = PAPER_MAGNITUDES
     cases = single_star_cases(magnitudes, sigmas, PAPER_Y_FRACS, step=step, seed=seed)
-    records = run_cases(cases, methods=CENTROID_METHODS, progress=progress, workers=workers,
-                        cache_dir=cache_dir_for(out_dir))
-    table = fig15_table(records)
-    figures = {}
-    if out_dir is not None:
-        figures["fig15"] = plot(table, Path(out_dir) / "fig15.png")
-    notes = (f"{len(cases)} sequences: y fractions every {step / 100:.2f}, magnitudes "
-             f"{', '.join(f'{m:g}' for m in magnitudes)} pooled per point, seed {seed}. "
-             + CENTROID_NOTES)
-    return Reproduction("fig15", "Fig. 15: eps_o vs fractional initial y, per sigma_n (pixels)",
-                        table, notes, figures)
+    return Sample(cases, f"{len(cases)} sequences: y fractions every {step / 100:.2f}, "
+                         f"magnitudes {', '.join(f'{m:g}' for m in magnitudes)} pooled per point")
+
+
+def _figures(table: pd.DataFrame, out_dir: Path) -> dict[str, Path]:
+    return {"fig15": plot(table, out_dir / "fig15.png")}
+
+
+SWEEP = Sweep(
+    name="fig15",
+    title="Fig. 15: eps_o vs fractional initial y, per sigma_n (pixels)",
+    sample=sample,
+    methods=CENTROID_METHODS,
+    table=fig15_table,
+    notes=CENTROID_NOTES,
+    figures=_figures,
+)
+#: Reproduce Fig. 15 (:meth:`Sweep.run`; options of :func:`sample`).
+run = SWEEP.run

@@ -27,21 +27,18 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from giirs.reproduce import Reproduction
-from giirs.reproduce.common import (
-    SceneRecord,
-    cache_dir_for,
-    detection_counts,
-    evaluate_scene,
-    group_records,
-    run_cases,
-    run_parallel,
-)
+from giirs.reproduce import Reproduction, markdown_table
+from giirs.reproduce.common import SceneRecord, evaluate_scene, run_parallel
+from giirs.reproduce.sweep import random_phases, run_sweep
+from giirs.reproduce.tables import detection_counts, group_records
+from giirs.sequence import Sequence
 from giirs.simulate import BackgroundConfig, PixelStar, StrayLightConfig, multi_star_scene
 from giirs.simulate.subsets import PAPER_Y_FRACS, single_star_cases, single_star_x0
+from giirs.truth import Truth
 
 __all__ = ["SWEEP_MAGNITUDES", "SWEEP_SIGMAS", "HardCase", "HARD_KINDS", "EMPTY_KINDS",
-           "limiting_magnitude", "evaluate_hard_case", "sweep_cases", "run"]
+           "limiting_magnitude", "simulate_hard_case", "evaluate_hard_case", "sweep_cases",
+           "run"]
 
 #: Magnitude grid of the sweep.
 SWEEP_MAGNITUDES: tuple[float, ...] = tuple(5.0 + 0.25 * k for k in range(21))
@@ -49,6 +46,10 @@ SWEEP_MAGNITUDES: tuple[float, ...] = tuple(5.0 + 0.25 * k for k in range(21))
 SWEEP_SIGMAS: tuple[float, ...] = (6.0, 10.0)
 #: Pipelines compared (GPI is far shallower, see Tables 3-4).
 METHODS: tuple[str, ...] = ("paper", "ours")
+#: Random y phases per (M, sigma_n) cell of the sweep with ``full``.
+FULL_PER_CELL: int = 20
+#: Second seed word of the draw of the sweep's y phases: a stream of its own.
+PHASE_STREAM: int = 99
 #: Threshold of the limiting magnitude, on both precision and recall.
 REQUIRED: float = 0.99
 #: Hard cases with a star, evaluated at sigma_n = 6.
@@ -74,8 +75,8 @@ class HardCase:
         return f"{self.kind} (sigma_n = {self.sigma_n:g}{extra})"
 
 
-def _hard_scene(case: HardCase):
-    """Simulate the sequence of a :class:`HardCase`."""
+def simulate_hard_case(case: HardCase) -> tuple[Sequence, Truth]:
+    """Simulate the sequence of a :class:`HardCase` and its truth."""
     x0 = single_star_x0()
     rng = np.random.default_rng([case.seed, 7])
     y = 165.0 + float(rng.uniform())
@@ -101,7 +102,7 @@ def _hard_scene(case: HardCase):
 
 def evaluate_hard_case(case: HardCase) -> SceneRecord:
     """Simulate and evaluate one :class:`HardCase` with the paper's pipeline and ours."""
-    sequence, truth = _hard_scene(case)
+    sequence, truth = simulate_hard_case(case)
     return evaluate_scene(sequence, truth, sigma_n=case.sigma_n, methods=METHODS,
                           key=dataclasses.asdict(case) | {"label": case.label})
 
@@ -109,14 +110,11 @@ def evaluate_hard_case(case: HardCase) -> SceneRecord:
 def sweep_cases(full: bool, seed: int, per_cell: int | None = None,
                 magnitudes: tuple[float, ...] = SWEEP_MAGNITUDES,
                 sigmas: tuple[float, ...] = SWEEP_SIGMAS):
-    """Single-star cases of the magnitude sweep: ``per_cell`` random y phases per cell."""
-    per_cell = per_cell or (20 if full else 1)
+    """Single-star cases of the magnitude sweep: ``per_cell`` random y phases per cell
+    (default 20 with ``full``, else 1), drawn apart from the paper's grids (seed + 1)."""
+    per_cell = per_cell or (FULL_PER_CELL if full else 1)
     cases = single_star_cases(magnitudes, sigmas, PAPER_Y_FRACS, seed=seed + 1)
-    rng = np.random.default_rng([seed, 99])
-    n_y = len(PAPER_Y_FRACS)
-    keep = [cell * n_y + k for cell in range(len(cases) // n_y)
-            for k in np.sort(rng.choice(n_y, size=per_cell, replace=False))]
-    return [cases[k] for k in keep]
+    return random_phases(cases, per_cell, np.random.default_rng([seed, PHASE_STREAM]))
 
 
 def limiting_magnitude(precision: dict[float, float], recall: dict[float, float],
@@ -134,10 +132,7 @@ def limiting_magnitude(precision: dict[float, float], recall: dict[float, float]
 def _sweep_table(records) -> tuple[pd.DataFrame, dict]:
     rows: dict[str, dict[str, float]] = {}
     limits: dict[tuple[str, float], float] = {}
-    by_sigma: dict[float, list] = {}
-    for rec in records:
-        by_sigma.setdefault(rec.key["sigma_n"], []).append(rec)
-    for sigma, recs in sorted(by_sigma.items()):
+    for sigma, recs in group_records(records, "sigma_n").items():
         groups = group_records(recs, "magnitude")
         for method in METHODS:
             counts = {m: detection_counts(g, method) for m, g in groups.items()}
@@ -205,8 +200,7 @@ def run(
         Axes of the sweep (default: 5.0 .. 10.0 step 0.25 at sigma_n = 6 and 10).
     """
     cases = sweep_cases(full, seed, per_cell, magnitudes, sigmas)
-    sweep = run_cases(cases, methods=METHODS, progress=progress, workers=workers,
-                      cache_dir=cache_dir_for(out_dir))
+    sweep = run_sweep(cases, METHODS, out_dir=out_dir, progress=progress, workers=workers)
     sweep_table, limits = _sweep_table(sweep)
     n_hard = hard_per_kind or (25 if full else 2)
     hard = [HardCase(k, 6.0, 1000 * seed + i) for k in HARD_KINDS for i in range(n_hard)]
@@ -232,7 +226,7 @@ def run(
     repro = Reproduction(
         "limiting", "Limiting magnitude (precision and recall >= 99 %), ours vs the paper's "
         "detector", lim_table, "", figures)
-    per = per_cell or (20 if full else 1)
+    per = per_cell or (FULL_PER_CELL if full else 1)
     repro.notes = (
         f"Sweep: M = {magnitudes[0]:g} .. {magnitudes[-1]:g} ({len(magnitudes)} values); "
         f"sigma_n = {', '.join(f'{s:g}' for s in sigmas)}; {per} random y phases per cell "
@@ -248,6 +242,4 @@ def run(
 
 
 def _md(table: pd.DataFrame) -> str:
-    from giirs.reproduce import markdown_table
-
     return markdown_table(table, floatfmt="{:.2f}")

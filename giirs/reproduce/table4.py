@@ -6,21 +6,12 @@ Cases: the single-star subset at sigma_n = 6, M = 3.5, 4.0, ..., 7.0 and initial
 
 from __future__ import annotations
 
-from pathlib import Path
+from giirs.reproduce.common import DETECTION_METHODS
+from giirs.reproduce.sweep import GroupedTable, Sample, Sweep, phase_sample
+from giirs.reproduce.tables import detection_rows
+from giirs.simulate.subsets import PAPER_MAGNITUDES
 
-from giirs.reproduce import Reproduction
-from giirs.reproduce.common import (
-    DETECTION_METHODS,
-    cache_dir_for,
-    detection_rows,
-    group_records,
-    paper_columns,
-    rows_to_frame,
-    run_cases,
-)
-from giirs.simulate.subsets import PAPER_MAGNITUDES, PAPER_Y_FRACS, single_star_cases
-
-__all__ = ["PAPER_TABLE4", "SIGMA_N", "run"]
+__all__ = ["PAPER_TABLE4", "SIGMA_N", "SWEEP", "sample", "run"]
 
 #: Noise level of Table 4, counts.
 SIGMA_N: float = 6.0
@@ -33,44 +24,33 @@ PAPER_TABLE4: dict[str, dict[str, tuple[float, ...]]] = {
 }
 
 
-def run(
-    *,
-    full: bool = False,
-    seed: int = 0,
-    out_dir: Path | None = None,
-    progress: bool = True,
-    y_step: int = 25,
-    magnitudes: tuple[float, ...] = PAPER_MAGNITUDES,
-    workers: int | None = None,
-) -> Reproduction:
-    """Reproduce Table 4.
+def sample(full: bool, seed: int, *, y_step: int = 25,
+           magnitudes: tuple[float, ...] = PAPER_MAGNITUDES) -> Sample:
+    """The cases of Table 4: each magnitude at sigma_n = 6, all 100 y phases with ``full``
+    (800 sequences).
 
     Parameters
     ----------
-    full : bool
-        All 100 y phases (800 sequences); otherwise every ``y_step``-th (default 25: 4 phases,
-        32 sequences).
-    seed, out_dir, progress, workers
-        As in :func:`giirs.reproduce.table3.run`.
+    full, seed
+        As in :meth:`giirs.reproduce.sweep.Sweep.run`.
     y_step : int
-        Subsampling of the y phases when not ``full``.
+        Every ``y_step``-th y phase when not ``full`` (default 25: 4 phases, 32 sequences).
     magnitudes : tuple of float
         Magnitudes (the paper's eight by default).
     """
-    step = 1 if full else y_step
-    cases = single_star_cases(magnitudes, [SIGMA_N], PAPER_Y_FRACS, step=step, seed=seed)
-    records = run_cases(cases, methods=DETECTION_METHODS, progress=progress, workers=workers,
-                        cache_dir=cache_dir_for(out_dir))
-    groups = group_records(records, "magnitude")
-    paper = paper_columns(groups, PAPER_MAGNITUDES, PAPER_TABLE4)
-    rows = detection_rows(groups, DETECTION_METHODS, paper, lambda m: f"mag = {m:.1f}")
-    table = rows_to_frame(rows)
-    n_y = len(PAPER_Y_FRACS[::step])
-    phases = "all" if step == 1 else f"every {step}th"
-    notes = (
-        f"sigma_n = {SIGMA_N:g}, {n_y} initial y phases per column ({phases} of 0.00..0.99), "
-        f"{len(cases)} sequences of 24 frames, seed {seed}. Metric and methods as in Table 3 "
-        "(per-frame detections, 1.5 px one-to-one match; GPI k = 3)."
-    )
-    return Reproduction("table4", "Table 4: detection precision / recall vs magnitude "
-                        "(sigma_n = 6)", table, notes)
+    return phase_sample(magnitudes, [SIGMA_N], 1 if full else y_step, seed,
+                        f"sigma_n = {SIGMA_N:g}")
+
+
+SWEEP = Sweep(
+    name="table4",
+    title="Table 4: detection precision / recall vs magnitude (sigma_n = 6)",
+    sample=sample,
+    methods=DETECTION_METHODS,
+    table=GroupedTable("magnitude", "mag = {:.1f}", detection_rows, PAPER_MAGNITUDES,
+                       PAPER_TABLE4),
+    notes="Metric and methods as in Table 3 (per-frame detections, 1.5 px one-to-one match; "
+          "GPI k = 3).",
+)
+#: Reproduce Table 4 (:meth:`Sweep.run`; options of :func:`sample`).
+run = SWEEP.run

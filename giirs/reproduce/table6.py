@@ -16,22 +16,16 @@ eps_y likewise, eps_o the mean Euclidean error (DESIGN.md section 4). Estimators
 
 from __future__ import annotations
 
-from pathlib import Path
+import functools
 
 import numpy as np
 
-from giirs.reproduce import Reproduction
-from giirs.reproduce.common import (
-    cache_dir_for,
-    centroid_rows,
-    group_records,
-    paper_columns,
-    rows_to_frame,
-    run_cases,
-)
+from giirs.reproduce.sweep import GroupedTable, Sample, Sweep, random_phases
+from giirs.reproduce.tables import centroid_rows
 from giirs.simulate.subsets import PAPER_MAGNITUDES, PAPER_SIGMAS, PAPER_Y_FRACS, single_star_cases
 
-__all__ = ["PAPER_TABLE6", "CENTROID_METHODS", "CENTROID_NOTES", "centroid_cases", "run"]
+__all__ = ["PAPER_TABLE6", "CENTROID_METHODS", "CENTROID_NOTES", "SWEEP", "centroid_cases",
+           "sample", "run"]
 
 #: Pipelines the centroiding tables run (GPI gives no centroid of the target).
 CENTROID_METHODS: tuple[str, ...] = ("paper", "ours")
@@ -58,6 +52,10 @@ CENTROID_NOTES: str = (
 )
 
 
+#: Second seed word of the draw of the y phases: a stream of its own, apart from the cases'.
+PHASE_STREAM: int = 615
+
+
 def centroid_cases(full: bool, seed: int, per_cell: int | None = 1,
                    magnitudes=PAPER_MAGNITUDES, sigmas=PAPER_SIGMAS):
     """The single-star cases of the centroiding tables.
@@ -68,45 +66,48 @@ def centroid_cases(full: bool, seed: int, per_cell: int | None = 1,
     cases = single_star_cases(magnitudes, sigmas, PAPER_Y_FRACS, seed=seed)
     if full or per_cell is None:
         return cases
-    rng = np.random.default_rng([seed, 615])
-    n_y = len(PAPER_Y_FRACS)
-    keep = [cell * n_y + k for cell in range(len(cases) // n_y)
-            for k in np.sort(rng.choice(n_y, size=min(per_cell, n_y), replace=False))]
-    return [cases[k] for k in keep]
+    return random_phases(cases, per_cell, np.random.default_rng([seed, PHASE_STREAM]))
 
 
-def run(
-    *,
-    full: bool = False,
-    seed: int = 0,
-    out_dir: Path | None = None,
-    progress: bool = True,
-    per_cell: int = 1,
-    magnitudes: tuple[float, ...] = PAPER_MAGNITUDES,
-    sigmas: tuple[float, ...] = PAPER_SIGMAS,
-    workers: int | None = None,
-) -> Reproduction:
-    """Reproduce Table 6.
+def centroid_sample(full: bool, seed: int, *, pooled: str, per_cell: int = 1,
+                    magnitudes: tuple[float, ...] = PAPER_MAGNITUDES,
+                    sigmas: tuple[float, ...] = PAPER_SIGMAS) -> Sample:
+    """The cases of Tables 6 and 7 (:func:`centroid_cases`) and their description.
 
     Parameters
     ----------
-    full : bool
-        The whole grid (4800 sequences); otherwise ``per_cell`` random y phases in every
-        (magnitude, sigma_n) cell.
-    seed, out_dir, progress, workers
-        As in :func:`giirs.reproduce.table3.run`.
+    full, seed
+        As in :meth:`giirs.reproduce.sweep.Sweep.run`: the whole grid (4800 sequences) with
+        ``full``; ``seed`` also draws the phases.
+    pooled : str
+        The case field each column pools: ``"magnitude"`` (Table 6) or ``"sigma_n"``
+        (Table 7).
     per_cell : int
         Random y phases per (magnitude, sigma_n) cell when not ``full`` (default 1: 48 cases).
     magnitudes, sigmas : tuple of float
         Grid axes (the paper's by default).
     """
     cases = centroid_cases(full, seed, per_cell, magnitudes, sigmas)
-    records = run_cases(cases, methods=CENTROID_METHODS, progress=progress, workers=workers,
-                        cache_dir=cache_dir_for(out_dir))
-    groups = group_records(records, "sigma_n")
-    paper = paper_columns(groups, PAPER_SIGMAS, PAPER_TABLE6)
-    table = rows_to_frame(centroid_rows(groups, paper, lambda s: f"sigma_n = {s:g}"))
     what = "the full grid" if full else f"{per_cell} random y phase(s) per (M, sigma_n) cell"
-    notes = (f"{len(cases)} sequences ({what}; magnitudes {magnitudes[0]}..{magnitudes[-1]} "
-             f"pooled per column), seed {seed}. " + CENTROID_NOTES)
-    return Reproduction("table6", "Table 6: centroiding error vs sigma_n (pixels)", table, notes)
+    if pooled == "magnitude":
+        span = f"magnitudes {magnitudes[0]}..{magnitudes[-1]}"
+    elif pooled == "sigma_n":
+        span = f"sigma_n {sigmas[0]:g}..{sigmas[-1]:g}"
+    else:
+        raise ValueError(f"pooled must be 'magnitude' or 'sigma_n', got {pooled!r}")
+    return Sample(cases, f"{len(cases)} sequences ({what}; {span} pooled per column)")
+
+
+#: The cases of Table 6: each column pools the magnitudes (options of :func:`centroid_sample`).
+sample = functools.partial(centroid_sample, pooled="magnitude")
+
+SWEEP = Sweep(
+    name="table6",
+    title="Table 6: centroiding error vs sigma_n (pixels)",
+    sample=sample,
+    methods=CENTROID_METHODS,
+    table=GroupedTable("sigma_n", "sigma_n = {:g}", centroid_rows, PAPER_SIGMAS, PAPER_TABLE6),
+    notes=CENTROID_NOTES,
+)
+#: Reproduce Table 6 (:meth:`Sweep.run`; options of :func:`centroid_sample`).
+run = SWEEP.run

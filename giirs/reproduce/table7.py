@@ -6,21 +6,14 @@ The same cases, estimators and metric as :mod:`giirs.reproduce.table6`, grouped 
 
 from __future__ import annotations
 
-from pathlib import Path
+import functools
 
-from giirs.reproduce import Reproduction
-from giirs.reproduce.common import (
-    cache_dir_for,
-    centroid_rows,
-    group_records,
-    paper_columns,
-    rows_to_frame,
-    run_cases,
-)
-from giirs.reproduce.table6 import CENTROID_METHODS, CENTROID_NOTES, centroid_cases
-from giirs.simulate.subsets import PAPER_MAGNITUDES, PAPER_SIGMAS
+from giirs.reproduce.sweep import GroupedTable, Sweep
+from giirs.reproduce.table6 import CENTROID_METHODS, CENTROID_NOTES, centroid_sample
+from giirs.reproduce.tables import centroid_rows
+from giirs.simulate.subsets import PAPER_MAGNITUDES
 
-__all__ = ["PAPER_TABLE7", "run"]
+__all__ = ["PAPER_TABLE7", "SWEEP", "sample", "run"]
 
 #: Paper Table 7, columns M = 3.5, 4.0, ..., 7.0.
 PAPER_TABLE7: dict[str, dict[str, tuple[float, ...]]] = {
@@ -33,26 +26,20 @@ PAPER_TABLE7: dict[str, dict[str, tuple[float, ...]]] = {
 }
 
 
-def run(
-    *,
-    full: bool = False,
-    seed: int = 0,
-    out_dir: Path | None = None,
-    progress: bool = True,
-    per_cell: int = 1,
-    magnitudes: tuple[float, ...] = PAPER_MAGNITUDES,
-    sigmas: tuple[float, ...] = PAPER_SIGMAS,
-    workers: int | None = None,
-) -> Reproduction:
-    """Reproduce Table 7 (parameters as :func:`giirs.reproduce.table6.run`)."""
-    cases = centroid_cases(full, seed, per_cell, magnitudes, sigmas)
-    records = run_cases(cases, methods=CENTROID_METHODS, progress=progress, workers=workers,
-                        cache_dir=cache_dir_for(out_dir))
-    groups = group_records(records, "magnitude")
-    paper = paper_columns(groups, PAPER_MAGNITUDES, PAPER_TABLE7)
-    table = rows_to_frame(centroid_rows(groups, paper, lambda m: f"mag = {m:.1f}"))
-    what = "the full grid" if full else f"{per_cell} random y phase(s) per (M, sigma_n) cell"
-    notes = (f"{len(cases)} sequences ({what}; sigma_n {sigmas[0]:g}..{sigmas[-1]:g} pooled per "
-             f"column), seed {seed}. " + CENTROID_NOTES)
-    return Reproduction("table7", "Table 7: centroiding error vs magnitude (pixels)", table,
-                        notes)
+
+#: The cases of Table 7, those of Table 6: each column pools the noise levels (options of
+#: :func:`giirs.reproduce.table6.centroid_sample`).
+sample = functools.partial(centroid_sample, pooled="sigma_n")
+
+SWEEP = Sweep(
+    name="table7",
+    title="Table 7: centroiding error vs magnitude (pixels)",
+    sample=sample,
+    methods=CENTROID_METHODS,
+    table=GroupedTable("magnitude", "mag = {:.1f}", centroid_rows, PAPER_MAGNITUDES,
+                       PAPER_TABLE7),
+    notes=CENTROID_NOTES,
+)
+#: Reproduce Table 7 (:meth:`Sweep.run`; options of
+#: :func:`giirs.reproduce.table6.centroid_sample`).
+run = SWEEP.run
