@@ -34,6 +34,7 @@ def test_against_astropy_bright_stars(date):
     ra, dec = ap.apparent_radec(sub, date)
     ref = _astropy(sub, date)
     ours = SkyCoord(ra=ra * u.deg, dec=dec * u.deg, frame=ref.frame)
+    # 1 mas is 1e-4 px: far below anything the detector can see, well above float64 rounding.
     assert ref.separation(ours).to_value(u.mas).max() < 1.0
 
 
@@ -42,7 +43,7 @@ def test_sirius_and_satellite():
     sirius = cat.subset([cat.index_of(32349)])
     ra, dec = ap.apparent_radec(sirius, DATE)
     ref = _astropy(sirius, DATE)
-    assert ref.ra.deg == pytest.approx(ra[0], abs=1e-7)
+    assert ref.ra.deg == pytest.approx(ra[0], abs=1e-7)  # 0.36 mas, as above
     assert ref.dec.deg == pytest.approx(dec[0], abs=1e-7)
     pos, vel = ap.satellite_gcrs_posvel(DATE)
     assert np.linalg.norm(pos) == pytest.approx(42_164e3, rel=1e-6)

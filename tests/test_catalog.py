@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
 from giirs.catalog import hipparcos
 from giirs.catalog.loaders import GuideCatalog, default_catalog, load_table
+
+#: Accuracy of V estimated from Hp and B-V (Bessell 2000, Table 2), magnitudes.
+V_ACCURACY_MAG = 0.03
+#: Relative change of a star count per magnitude of limit: N ~ exp(1.08 Mv) (chapter Eq. 2.1).
+COUNT_PER_MAG = 1.08
+#: So a count to a V limit is known to this fraction (the V scale's accuracy, through Eq. 2.1).
+COUNT_REL = COUNT_PER_MAG * V_ACCURACY_MAG
 
 
 @pytest.fixture(scope="module")
@@ -18,7 +23,8 @@ def cat() -> GuideCatalog:
 
 def test_entry_count_and_sirius(cat):
     assert len(cat) == hipparcos.HIP2_N_ENTRIES == 117_955
-    i = cat.index_of(32349)  # Sirius
+    # Sirius as published in ESA I/311, to the digits quoted here.
+    i = cat.index_of(32349)
     assert cat.ra[i] == pytest.approx(101.2885, abs=1e-3)
     assert cat.dec[i] == pytest.approx(-16.7131, abs=1e-3)
     assert cat.hp[i] == pytest.approx(-1.0876, abs=1e-4)
@@ -28,10 +34,10 @@ def test_entry_count_and_sirius(cat):
 
 
 def test_v_estimate_on_constant_bright_stars(cat):
-    # Published V: Pollux 1.14, Procyon 0.37, Arcturus -0.05 (Bessell's relation, ~0.03 mag).
+    # Published V: Pollux 1.14, Procyon 0.37, Arcturus -0.05.
     for hip, v in ((37826, 1.14), (37279, 0.37), (69673, -0.05)):
-        assert cat.v[cat.index_of(hip)] == pytest.approx(v, abs=0.05)
-    assert int((cat.v < 6.0).sum()) == pytest.approx(5103, rel=0.02)  # chapter: 5103
+        assert cat.v[cat.index_of(hip)] == pytest.approx(v, abs=V_ACCURACY_MAG)
+    assert int((cat.v < 6.0).sum()) == pytest.approx(5103, rel=COUNT_REL)  # chapter (SAO): 5103
 
 
 def test_cache_roundtrip_and_rebuild(tmp_path, monkeypatch):
@@ -49,13 +55,15 @@ def test_cache_roundtrip_and_rebuild(tmp_path, monkeypatch):
     assert len(list((tmp_path / "cache").glob("hip2-*.npz"))) == 2
 
 
-def test_cache_load_is_fast():
+def test_cache_is_read_without_parsing(monkeypatch):
     hipparcos.load_hip2()  # make sure the cache exists
-    t0 = time.perf_counter()
+
+    def no_parse(path):
+        raise AssertionError("hip2.dat parsed again although its cache is valid")
+
+    monkeypatch.setattr(hipparcos, "parse_hip2", no_parse)
     cols = hipparcos.load_hip2()
-    elapsed = time.perf_counter() - t0
-    assert len(cols["hip"]) == 117_955
-    assert elapsed < 1.0, elapsed
+    assert len(cols["hip"]) == hipparcos.HIP2_N_ENTRIES
 
 
 def test_bad_file(tmp_path):
@@ -71,7 +79,8 @@ def test_selections(cat):
     assert np.all(cat.brighter_than(7.0, band="Hp").hp < 7.0)
     band = bright.dec_band(-11.5, 11.5)
     assert np.all(np.abs(band.dec) <= 11.5)
-    assert 2600 < len(band) < 2900  # paper (SAO): 2797
+    assert len(band) == int(np.sum(np.abs(bright.dec) <= 11.5))  # all of them
+    assert len(band) == pytest.approx(2797, rel=COUNT_REL)  # paper (SAO): 2797
     with pytest.raises(ValueError):
         cat.magnitude("B")
     df = band.to_pandas()

@@ -20,9 +20,14 @@ from giirs.projection import radec_to_unit
 
 
 def test_eq_2_6_chapter_example():
-    assert double_star_distance_px(80, 255, 1.0) == pytest.approx(3.85, abs=0.01)  # "d ~ 4"
-    assert double_star_threshold_deg(80, 255, 1.0, pixel_angle_rad=np.radians(12 / 1024)) \
-        == pytest.approx(0.045, abs=0.002)  # chapter: 0.047 deg for 4 px
+    # d = 2 sigma sqrt(2 ln(2A / T)) = 3.85 px (the chapter: "d ~ 4"), to the digits shown.
+    d = double_star_distance_px(80, 255, 1.0)
+    assert d == pytest.approx(2 * np.sqrt(2 * np.log(2 * 255 / 80)), rel=1e-12)
+    assert d == pytest.approx(3.85, abs=0.005)
+    # In degrees with the chapter's 12 deg / 1024 px pixels (0.047 deg for its rounded 4 px).
+    angle = np.radians(12 / 1024)
+    assert double_star_threshold_deg(80, 255, 1.0, pixel_angle_rad=angle) \
+        == pytest.approx(np.degrees(d * angle), rel=1e-12)
     with pytest.raises(ValueError):
         double_star_distance_px(100, 40, 1.0)
 

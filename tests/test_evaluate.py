@@ -97,9 +97,9 @@ def test_crlb_scales_with_sigma_over_energy() -> None:
     for k in (0, 1):
         np.testing.assert_allclose(noisier[k], 2 * base[k], rtol=1e-10)
         np.testing.assert_allclose(brighter[k], base[k] / 2, rtol=1e-10)
-    # With the 1/12 count^2 of rounding the proportionality holds at high noise.
+    # Rounding to whole counts adds 1/12 count^2 of white noise to sigma_n^2.
     q = trajectory_crlb(120.3, 165.2, t, 400.0, 8.0, quantized=True)
-    np.testing.assert_allclose(q[0], noisier[0], rtol=1e-3)
+    np.testing.assert_allclose(q[0], noisier[0] * np.sqrt(1 + 1 / (12 * 8.0**2)), rtol=1e-10)
 
 
 def test_crlb_of_24_frames_is_one_frame_over_sqrt_24_for_a_static_star() -> None:
@@ -132,5 +132,8 @@ def test_crlb_unknown_fixed_noise() -> None:
     # Each nuisance parameter can only raise the bound.
     assert np.all(unknown[0] >= known[0] * (1 - 1e-9))
     assert np.all(free[0] >= unknown[0] * (1 - 1e-9))
-    # A drifting star is still well measured (~1.5 px of drift per N^s frames).
-    assert np.mean(unknown[0]) < 3 * np.mean(known[0])
+    # A drifting star is still well measured: its spot (~2 px) lights a pixel for about
+    # 2 / 0.43 ~ 5 of the 24 frames, and the pixel's fixed value is learnt from the other ~19,
+    # which raises the variance by about 24 / 19 at most.
+    for k in (0, 1):
+        assert np.mean(unknown[k]) <= np.sqrt(24 / 19) * np.mean(known[k])

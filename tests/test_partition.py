@@ -54,8 +54,11 @@ def test_neighbours_symmetric_and_counts():
 def test_chapter_partition_statistics():
     unit = default_catalog().brighter_than(6.0).unit_vectors
     num = np.bincount(CubePartition(9).assign(unit), minlength=486)
-    assert num.sum() == len(unit)
-    assert 30 <= num.max() <= 45 and num.mean() == pytest.approx(10.5, abs=0.3)  # 39 / 10.61
+    assert num.sum() == len(unit)  # every star in one block
+    # The chapter (SAO): at most 39 stars in a block. Catalogues that agree on the total
+    # still differ star by star near the limit, so a block's count agrees to its Poisson
+    # error, sqrt(39) = 6.2: two of them.
+    assert num.max() == pytest.approx(39, abs=2 * np.sqrt(39))
 
 
 def test_cone_search_equals_brute_force_catalogue():

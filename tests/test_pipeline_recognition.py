@@ -13,6 +13,11 @@ from giirs.simulate import SkyStar, multi_star_scene
 # The paper's nine-star field (Fig. 7 and 14).
 LOS_RA, LOS_DEC = 84.063, -5.648
 DATE = "2017-04-12T16:00:00.000"
+#: The navigation offset is the measured minus the predicted position: the prediction is the
+#: simulation's own projection, so the offset is off by the centroid's error alone. Three
+#: times the looser method's mean error at sigma_n = 6 (the paper's COM + LSF, eps_o 0.05 px
+#: in Table 6).
+OFFSET_TOL_PX = 0.15
 
 
 def _field_scene(error_px=(3.0, -2.0), sigma_n=6.0, seed=0):
@@ -42,16 +47,15 @@ def test_nine_star_field_is_identified_and_the_offset_measured(config):
     star = result.stars[result.target]
     assert star.catalog_id == stars[target].catalog_id
     assert star.magnitude == pytest.approx(stars[target].magnitude, abs=1e-6)
-    # every identified star carries its true name
+    # every detected star is identified, with its true name
     for s in result.stars:
-        if s.catalog_id is None:
-            continue
+        assert s.catalog_id is not None
         true = min(truth.stars, key=lambda t: np.hypot(t.x[12] - s.fit.at(seq.times[12])[0],
                                                         t.y[12] - s.fit.at(seq.times[12])[1]))
         assert s.catalog_id == true.catalog_id
     nav = result.extra["navigation"]
-    assert nav["dx_px"] == pytest.approx(3.0, abs=0.15)
-    assert nav["dy_px"] == pytest.approx(-2.0, abs=0.15)
+    assert nav["dx_px"] == pytest.approx(3.0, abs=OFFSET_TOL_PX)
+    assert nav["dy_px"] == pytest.approx(-2.0, abs=OFFSET_TOL_PX)
     assert nav["dx_urad"] == pytest.approx(nav["dx_px"] * 56.0)
     record = result.to_dict()
     assert record["stars"][record["target"]]["catalog_id"] == stars[target].catalog_id
@@ -91,11 +95,8 @@ def test_paper_single_star_rule_measures_the_offset():
     assert result.status == "ok", result.reason
     assert result.stars[0].catalog_id == star.catalog_id
     nav = result.extra["navigation"]
-    # The fitted position at t_ref is good to ~0.05 px at sigma_n = 6 (Table 6), and the
-    # simulation projects the same apparent place as the prediction: the offset is the
-    # pointing error to within 0.15 px.
-    assert nav["dx_px"] == pytest.approx(3.0, abs=0.15)
-    assert nav["dy_px"] == pytest.approx(-2.0, abs=0.15)
+    assert nav["dx_px"] == pytest.approx(3.0, abs=OFFSET_TOL_PX)
+    assert nav["dy_px"] == pytest.approx(-2.0, abs=OFFSET_TOL_PX)
 
 
 @pytest.mark.parametrize("config", [PipelineConfig(), PipelineConfig.paper()],

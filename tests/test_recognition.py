@@ -73,7 +73,7 @@ def _toy_catalog(pixels, mags, los=(100.0, 0.0)):
 def test_refuses_ambiguous_single_star_without_target():
     cat = _toy_catalog([(128, 165), (138, 165)], [5.0, 5.0])
     field = predict_field(100.0, 0.0, DATE, 0.0, catalog=cat, margin_px=30)
-    k = int(np.flatnonzero(field.hip == 1)[0])
+    k = field.index_of(1)
     x, y = np.array([field.x[k] + 3.0]), np.array([field.y[k]])
     flux = instrument.star_energy(np.array([5.0]))
     rec = recognise(x, y, flux, los_ra=100.0, los_dec=0.0, date_obs=DATE, t_ref=0.0,
@@ -100,14 +100,14 @@ def test_two_stars_resolved_by_separation_vector():
     # alone (paper) cannot tell them apart, the separation vector (ours) can.
     cat = _toy_catalog([(60, 100), (110, 100), (180, 200), (180, 250)], [5.0, 5.5, 5.0, 5.5])
     field = predict_field(100.0, 0.0, DATE, 0.0, catalog=cat, margin_px=30)
-    order = [int(np.flatnonzero(field.hip == h)[0]) for h in (3, 4)]
+    order = [field.index_of(h) for h in (3, 4)]
     x, y = field.x[order] + 4.0, field.y[order] - 3.0
     flux = instrument.star_energy(field.magnitude[order])
     rec = recognise(x, y, flux, los_ra=100.0, los_dec=0.0, date_obs=DATE, t_ref=0.0,
                     target_hip=3, catalog=cat)
     assert rec.ok and rec.target == 0
     assert [i.hip for i in rec.identifications] == [3, 4]
-    assert rec.confidence > 0.99
+    assert rec.confidence >= RecognitionConfig().min_confidence  # not a refusal
     assert isinstance(rec, Recognition) and rec.catalog_ids(2) == ["HIP 3", "HIP 4"]
 
 
@@ -125,10 +125,18 @@ def test_navigation_offset_and_prediction():
                         "dy_px", "dx_urad", "dy_urad"}
     assert nav["dx_px"] == 2.5 and nav["dy_urad"] == pytest.approx(-56.0)
     cat = _toy_catalog([(100, 150)], [4.0])
-    x, y = predicted_position(1, los_ra=100.0, los_dec=0.0, date_obs=DATE, t_ref=2.0,
-                              catalog=cat)
-    # 2 s later the star has drifted ~2.6 px along +x; aberration adds ~1-2 px.
-    assert 100 < x < 106 and abs(y - 150) < 3
+    at = {t: predicted_position(1, los_ra=100.0, los_dec=0.0, date_obs=DATE, t_ref=t,
+                                catalog=cat) for t in (0.0, 2.0)}
+    # The line of sight turns at the sidereal rate: in 2 s the star drifts by V_x * 2 along +x
+    # (Eq. 2) and stays in y; 1e-3 px covers the projection's curvature over 2.6 px.
+    assert at[2.0][0] - at[0.0][0] == pytest.approx(2 * instrument.drift_velocity(0.0), abs=1e-3)
+    assert at[2.0][1] == pytest.approx(at[0.0][1], abs=1e-3)
+    # The apparent place moves the catalogue position by aberration: at most 20.9" annual (at
+    # perihelion) plus 2.2" orbital, 2 px at 11.55" per pixel; this catalogue has no proper
+    # motion.
+    assert np.hypot(at[0.0][0] - 100, at[0.0][1] - 150) < (20.9 + 2.2) / 11.55
+    with pytest.raises(KeyError):
+        predicted_position(SIRIUS, los_ra=100.0, los_dec=0.0, date_obs=DATE, t_ref=0.0)
 
 
 def test_paper_single_star_is_the_predicted_star_at_its_predicted_place():

@@ -23,16 +23,27 @@ def test_brightest_per_field_small():
     assert list(field_counts(offsets, indices, keep)) == [3, 2]
 
 
-def test_equal_area_radius():
-    # 12 x 12 deg: 0.04371 sr (chapter 0.04376), circle r = 6.77 deg.
-    assert equal_area_radius_deg(12, 12) == pytest.approx(6.76, abs=0.02)
+@pytest.mark.parametrize(("w", "h"), [(12.0, 12.0), (0.82, 1.06), (30.0, 5.0)])
+def test_equal_area_radius(w, h):
+    # The cap 2 pi (1 - cos r) has the solid angle of the great-circle rectangle,
+    # 4 arcsin(sin(w/2) sin(h/2)) (12 x 12 deg: 0.04371 sr; the chapter quotes 0.04376).
+    r = np.radians(equal_area_radius_deg(w, h))
+    rect = 4 * np.arcsin(np.sin(np.radians(w) / 2) * np.sin(np.radians(h) / 2))
+    assert 2 * np.pi * (1 - np.cos(r)) == pytest.approx(rect, rel=1e-9)  # float64 arccos
 
 
 def test_select_uniform_chapter():
     bright = default_catalog().brighter_than(6.0)
-    res = select_uniform(bright.unit_vectors, bright.v, c=6, n=40)
-    assert res.counts_before.mean() == pytest.approx(17.8, rel=0.05)  # chapter 17.8
-    assert 2500 < res.n_selected < len(bright)
+    radius = equal_area_radius_deg(12, 12)
+    res = select_uniform(bright.unit_vectors, bright.v, c=6, n=40, fov_radius_deg=radius)
+    # Boresights spread over the whole sky see, on average, the catalogue's stars times the
+    # field's share of the sphere (the chapter: 17.8). Each star is counted by the ~33 of the
+    # 9600 boresights within the radius, one more or less by where it falls among them (3 %);
+    # over 5103 stars that averages to well under 1 %.
+    share = (1 - np.cos(np.radians(radius))) / 2
+    assert res.counts_before.mean() == pytest.approx(len(bright) * share, rel=0.01)
+    assert res.n_selected < len(bright)  # dense fields are thinned
+    assert np.all(res.counts_after <= res.counts_before)
     assert res.counts_after.max() < res.counts_before.max()
     # Every field keeps at least min(C, what it had).
     assert np.all(res.counts_after >= np.minimum(6, res.counts_before))
