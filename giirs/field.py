@@ -31,6 +31,7 @@ __all__ = [
     "image_distance_deg",
     "catalog_distance_deg",
     "predict_field",
+    "double_star_groups",
     "merge_double_candidates",
 ]
 
@@ -189,28 +190,43 @@ def predict_field(
                            ra=ra[order], dec=dec[order], x=x[order], y=y[order])
 
 
+def double_star_groups(field: FieldPrediction, max_sep_px: float) -> list[np.ndarray]:
+    """Indices of the predicted stars that make one spot, brightest first (chapter 2.2.2).
+
+    Each group is the brightest star not yet grouped and every other ungrouped star closer
+    than ``max_sep_px`` to it (``field`` is sorted brightest first); a star far from all
+    others is a group of its own.
+    """
+    n = len(field)
+    if max_sep_px <= 0 or n < 2:
+        return [np.array([i]) for i in range(n)]
+    d = np.hypot(field.x[:, None] - field.x[None, :], field.y[:, None] - field.y[None, :])
+    used = np.zeros(n, bool)
+    groups = []
+    for i in range(n):
+        if not used[i]:
+            group = np.flatnonzero(~used & (d[i] < max_sep_px))
+            used[group] = True
+            groups.append(group)
+    return groups
+
+
 def merge_double_candidates(field: FieldPrediction, max_sep_px: float) -> FieldPrediction:
     """Merge predicted stars closer than ``max_sep_px`` into synthetic stars (chapter 2.2.2).
 
-    Components are grouped around the brightest remaining star; the synthetic star sits at the
-    flux-weighted photocentre (Eq. 2.11, nearer the brighter) with the magnitude of the summed
-    flux (Eq. 2.10 with Pogson's 10^(-0.4 m)) and keeps the brightest component's identity.
+    Components are grouped around the brightest remaining star (:func:`double_star_groups`);
+    the synthetic star sits at the flux-weighted photocentre (Eq. 2.11, nearer the brighter)
+    with the magnitude of the summed flux (Eq. 2.10 with Pogson's 10^(-0.4 m)) and keeps the
+    brightest component's identity. A field without close pairs is returned as it is.
     """
-    if max_sep_px <= 0 or len(field) < 2:
+    groups = double_star_groups(field, max_sep_px)
+    if len(groups) == len(field):
         return field
-    d = np.hypot(field.x[:, None] - field.x[None, :], field.y[:, None] - field.y[None, :])
-    if not np.any(np.triu(d < max_sep_px, 1)):
-        return field
-    used = np.zeros(len(field), bool)
     keep, x, y, ra, dec, mag = [], [], [], [], [], []
-    for i in range(len(field)):  # field is sorted brightest first
-        if used[i]:
-            continue
-        group = np.flatnonzero(~used & (d[i] < max_sep_px))
-        used[group] = True
+    for group in groups:
         f = 10.0 ** (-0.4 * field.magnitude[group])
         w = f / f.sum()
-        keep.append(i)
+        keep.append(group[0])
         x.append(float(w @ field.x[group]))
         y.append(float(w @ field.y[group]))
         ra.append(float(w @ field.ra[group]))

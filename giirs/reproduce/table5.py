@@ -27,10 +27,10 @@ import pandas as pd
 
 from giirs import instrument, projection
 from giirs.catalog.loaders import default_catalog
-from giirs.field import predict_field
+from giirs.field import FieldPrediction, double_star_groups, merge_double_candidates, predict_field
 from giirs.recognition import RecognitionConfig, recognise
 from giirs.reproduce import Reproduction
-from giirs.reproduce.table2 import constellations, merged_observable
+from giirs.reproduce.table2 import MERGE_PX, constellations, merged_observable
 
 __all__ = ["PAPER_TABLE5", "Case", "make_cases", "position_level", "end_to_end", "run"]
 
@@ -78,21 +78,14 @@ def _truth_field(centre: tuple[float, float], date: str) -> tuple:
     return los0, field
 
 
-def _merge_field(x: np.ndarray, y: np.ndarray, mag: np.ndarray, hip: np.ndarray, px: float = 2.0):
-    """Merge predicted stars closer than ``px`` into one spot (photocentre, summed flux)."""
-    order = np.argsort(mag)
-    x, y, mag, hip = x[order], y[order], mag[order], hip[order]
-    used = np.zeros(x.size, bool)
-    out = []
-    for i in range(x.size):
-        if used[i]:
-            continue
-        near = np.flatnonzero(~used & (np.hypot(x - x[i], y - y[i]) < px))
-        used[near] = True
-        f = 10 ** (-0.4 * mag[near])
-        out.append((np.sum(f * x[near]) / f.sum(), np.sum(f * y[near]) / f.sum(),
-                    -2.5 * np.log10(f.sum()), hip[i], set(int(h) for h in hip[near])))
-    return out
+def _spots(field: FieldPrediction) -> list[tuple[float, float, float, int, set[int]]]:
+    """The spots of a predicted field: stars closer than the spot size merged into one
+    (photocentre, summed flux; :func:`giirs.field.merge_double_candidates`), each as
+    (x, y, magnitude, HIP of the brightest component, HIPs of all its components)."""
+    merged = merge_double_candidates(field, MERGE_PX)
+    groups = double_star_groups(field, MERGE_PX)
+    return [(float(merged.x[k]), float(merged.y[k]), float(merged.magnitude[k]),
+             int(merged.hip[k]), {int(h) for h in field.hip[g]}) for k, g in enumerate(groups)]
 
 
 def _in_frame(x: float, y: float) -> bool:
@@ -140,7 +133,7 @@ def position_level(
     for case, _ in iterator:
         date = _DATES[int(rng.integers(len(_DATES)))]
         los0, field = _truth_field(case.centre, date)
-        spots = [s for s in _merge_field(field.x, field.y, field.magnitude, field.hip)
+        spots = [s for s in _spots(field)
                  if _in_frame(s[0], s[1]) and s[2] < 7.0]
         if len(spots) < 1:
             continue
@@ -207,7 +200,7 @@ def end_to_end(
         stars = [SkyStar(float(a), float(d), float(m), catalog_id=cat.catalog_id(int(r)))
                  for a, d, m, r in zip(field.ra, field.dec, field.magnitude, field.rows,
                                        strict=True)]
-        spots = [s for s in _merge_field(field.x, field.y, field.magnitude, field.hip)
+        spots = [s for s in _spots(field)
                  if _in_frame(s[0], s[1]) and s[2] < 7.0]
         if not spots:
             continue
@@ -236,7 +229,7 @@ def end_to_end(
         # Truth at t_ref: the spots' photocentres projected with the LOS at t_ref.
         # (with a margin: a star entering or leaving the frame is detected at x < 0 or > 255).
         f_t = predict_field(los0[0], los0[1], date, t_ref, mag_limit=7.5, margin_px=20.0)
-        spots_t = _merge_field(f_t.x, f_t.y, f_t.magnitude, f_t.hip)
+        spots_t = _spots(f_t)
         sx = np.array([s[0] for s in spots_t])
         sy = np.array([s[1] for s in spots_t])
         truth_ids: list[set[int]] = []
