@@ -40,6 +40,8 @@ _UNMATCHABLE_COST = 1e6
 _REFINE_PASSES = 2
 #: The pointing-error range spans this many standard deviations of the pointing prior.
 _POINTING_RANGE_SIGMAS = 2.0
+#: Smallest standard deviation of the pointing prior, pixels (a zero range would divide by 0).
+_MIN_POINTING_SIGMA_PX = 1e-6
 #: One detected star: a magnitude off by more than this many ``mag_sigma_abs`` is inconsistent.
 _SINGLE_STAR_MAG_SIGMAS = 3.0
 
@@ -109,7 +111,7 @@ def score(
     float
         Higher is more likely; ``-unmatched_penalty * len(x)`` is "nothing matches".
     """
-    sigma_point = max(cfg.max_pointing_error_px / _POINTING_RANGE_SIGMAS, 1e-6)
+    sigma_point = max(cfg.max_pointing_error_px / _POINTING_RANGE_SIGMAS, _MIN_POINTING_SIGMA_PX)
     s = -0.5 * float(offset @ offset) / sigma_point**2
     s -= cfg.unmatched_penalty * (len(x) - len(pairs))
     if pairs:
