@@ -24,6 +24,8 @@ from pathlib import Path
 
 import pandas as pd
 
+from giirs.outputs import atomic_write, write_text
+
 #: Reproducible items and the module that computes each.
 REGISTRY: dict[str, str] = {}
 
@@ -54,8 +56,8 @@ class Reproduction:
         out.mkdir(parents=True, exist_ok=True)
         md = out / f"{self.name}.md"
         csv = out / f"{self.name}.csv"
-        md.write_text(self.to_markdown())
-        self.table.to_csv(csv)
+        write_text(md, self.to_markdown())
+        atomic_write(csv, self.table.to_csv)
         return [md, csv, *self.figures.values()]
 
 
