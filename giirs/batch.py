@@ -2,9 +2,9 @@
 
 Each file is read, processed and written independently (``<out>/<seqid>.result.json``, and a
 recording when a policy asks for one), so a crash or a bad file costs only that file. A file
-that cannot be read writes nothing and is reported in the returned table with status
-``invalid`` and the reason. The table has one row per file and is also written as
-``<out>/results.csv``.
+that breaks the input contract (giirs.contract) writes nothing and is reported in the returned
+table with status ``invalid`` and the reason; one whose reader fails in an unforeseen way gets
+status ``error``. The table has one row per file and is also written as ``<out>/results.csv``.
 """
 
 from __future__ import annotations
@@ -21,15 +21,17 @@ import pandas as pd
 
 from giirs.outputs import atomic_write
 from giirs.pipeline import PipelineConfig, process
-from giirs.sequence import SequenceError, read_sequence
+from giirs.sequence import SequenceError, is_sequence_file, read_sequence
 
-__all__ = ["SEQUENCE_SUFFIXES", "find_sequences", "process_file", "process_files"]
-
-SEQUENCE_SUFFIXES: tuple[str, ...] = (".fits", ".fits.fz", ".fit", ".fits.gz", ".npz")
+__all__ = ["find_sequences", "process_file", "process_files"]
 
 
 def find_sequences(inputs: Iterable[str | os.PathLike[str]]) -> list[Path]:
     """Expand files and folders into a sorted list of sequence files (folders: not recursive).
+
+    In a folder, the files whose names end in one of ``giirs.sequence.SEQUENCE_SUFFIXES``
+    (hidden files, such as writers' temporaries, left out); a file named directly is taken
+    whatever its name.
 
     Raises
     ------
@@ -42,8 +44,7 @@ def find_sequences(inputs: Iterable[str | os.PathLike[str]]) -> list[Path]:
         if path.is_dir():
             found.extend(sorted(
                 p for p in path.iterdir()
-                if p.is_file() and not p.name.startswith(".")
-                and p.name.lower().endswith(SEQUENCE_SUFFIXES)
+                if p.is_file() and not p.name.startswith(".") and is_sequence_file(p)
             ))
         elif path.exists():
             found.append(path)
@@ -52,8 +53,9 @@ def find_sequences(inputs: Iterable[str | os.PathLike[str]]) -> list[Path]:
     return found
 
 
-def _row(path: Path, result: Any = None, error: str = "") -> dict[str, Any]:
-    row: dict[str, Any] = {"file": str(path), "sequence": None, "status": "invalid",
+def _row(path: Path, result: Any = None, error: str = "",
+         status: str = "invalid") -> dict[str, Any]:
+    row: dict[str, Any] = {"file": str(path), "sequence": None, "status": status,
                            "reason": error, "n_stars": 0, "target": None, "x0": np.nan,
                            "y0": np.nan, "t_ref": np.nan, "residual_rms": np.nan,
                            "flux": np.nan, "method": None, "elapsed_ms": np.nan}
@@ -93,6 +95,8 @@ def process_file(
         sequence = read_sequence(path)
     except SequenceError as exc:
         return _row(path, error=str(exc))
+    except Exception as exc:  # a reader's own failure must not end the batch either
+        return _row(path, error=f"{path}: {type(exc).__name__}: {exc}", status="error")
     recorder = None
     if record != "off" and out_dir is not None:
         from viz import make_recorder  # only when recording: the core never needs Rerun

@@ -2,15 +2,16 @@
 
 A sequence is a cube of C frames of shape ``(C, 256, 330)`` indexed ``[frame, x, y]``, the
 frame times in seconds from the first frame, and the pointing metadata (line of sight,
-observation date, optionally the predicted star). Files are validated on read and before
-write; every problem raises :class:`SequenceError` naming the file and what is wrong.
+observation date, optionally the predicted star). Every value read from a file goes through
+the rules of ``giirs.contract`` before any use (a compressed cube's declared shape before it is
+decompressed); every problem raises :class:`SequenceError` naming the file and what is wrong.
+The file-name suffixes of sequence files are defined here, once (:data:`SEQUENCE_SUFFIXES`).
 Writes go to a temporary file renamed into place, so no half-written sequence is ever left.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 import zipfile
 from pathlib import Path
@@ -19,37 +20,79 @@ from typing import Any
 import numpy as np
 
 from giirs import instrument
+from giirs.contract import (
+    FIELD_KEYS,
+    HEADER_KEYS,
+    REQUIRED_KEYS,
+    SequenceError,
+    check_cube_shape,
+    check_header_value,
+    header_fields,
+    validate_frames,
+)
 from giirs.outputs import atomic_write
 
 __all__ = [
+    "FITS_SUFFIXES",
+    "NPZ_SUFFIXES",
+    "REQUIRED_KEYS",
+    "SEQUENCE_SUFFIXES",
     "Sequence",
     "SequenceError",
+    "is_sequence_file",
     "read_sequence",
+    "sequence_stem",
     "write_sequence",
     "validate_frames",
 ]
 
-#: Header keywords every sequence file must carry.
-REQUIRED_KEYS: tuple[str, ...] = ("LOS_RA", "LOS_DEC", "DATE-OBS")
+#: File-name endings of FITS sequence files, matched without regard to case: plain, gzipped
+#: (astropy reads it through gzip) and the fpack convention ``.fz`` for tile-compressed files.
+FITS_SUFFIXES: tuple[str, ...] = (".fits.fz", ".fits.gz", ".fits", ".fit", ".fz")
+#: File-name endings of NPZ sequence files.
+NPZ_SUFFIXES: tuple[str, ...] = (".npz",)
+#: Every sequence file-name ending; where two match (``.fits.fz`` and ``.fz``), the longer one
+#: comes first and is the one :func:`sequence_stem` removes.
+SEQUENCE_SUFFIXES: tuple[str, ...] = FITS_SUFFIXES + NPZ_SUFFIXES
 _NPZ_KEY = {"DATE-OBS": "DATE_OBS"}  # NPZ member names cannot hold '-'
 
 
-class SequenceError(ValueError):
-    """A sequence file or array is unusable; the message names the file and the problem."""
+def _suffix(path: str | os.PathLike[str]) -> str | None:
+    name = Path(path).name.lower()
+    return next((s for s in SEQUENCE_SUFFIXES if name.endswith(s)), None)
+
+
+def is_sequence_file(path: str | os.PathLike[str]) -> bool:
+    """True when the file name ends in one of :data:`SEQUENCE_SUFFIXES` (any case)."""
+    return _suffix(path) is not None
+
+
+def sequence_stem(path: str | os.PathLike[str]) -> str:
+    """The file name without its sequence suffix: ``a/b.fits.fz`` -> ``b``.
+
+    A name with no suffix of :data:`SEQUENCE_SUFFIXES` loses its last suffix only.
+    """
+    path = Path(path)
+    suffix = _suffix(path)
+    return path.name[: -len(suffix)] if suffix else path.stem
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Sequence:
     """One star-sensing sequence.
 
+    Every field is checked on creation by the rules of ``giirs.contract`` (the same ones a file
+    header goes through), so a Sequence always meets the input contract.
+
     Attributes
     ----------
     frames : ndarray, shape (C, 256, 330)
-        Detector counts, indexed ``[frame, x, y]`` (DESIGN.md section 1). Integer or float.
+        Detector counts, indexed ``[frame, x, y]`` (DESIGN.md section 1). Integers within the
+        12-bit ADC range or finite floats.
     times : ndarray, shape (C,)
         Frame times t_i, seconds from the first frame, strictly increasing.
     los_ra, los_dec : float
-        Apparent line of sight at the first frame, degrees.
+        Apparent line of sight at the first frame, degrees, in [0, 360) and [-90, 90].
     date_obs : str
         ISO time (UTC) of the first frame.
     seq_id : str
@@ -79,21 +122,19 @@ class Sequence:
     source: str | None = None
 
     def __post_init__(self) -> None:
-        where = self.source or self.seq_id
+        where = self.source or str(self.seq_id)
         validate_frames(self.frames, where)
-        times = np.asarray(self.times, dtype=float)
-        _validate_times(times, self.frames.shape[0], where)
-        object.__setattr__(self, "times", times)
-        for name in ("los_ra", "los_dec", "frame_rate"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, float, np.number)) or not math.isfinite(value):
-                raise SequenceError(f"{where}: {name} must be a finite number, got {value!r}")
-            object.__setattr__(self, name, float(value))
-        if self.frame_rate <= 0:
-            raise SequenceError(f"{where}: FRAMERAT must be positive, got {self.frame_rate}")
-        if not -90.0 <= self.los_dec <= 90.0:
-            raise SequenceError(f"{where}: LOS_DEC {self.los_dec} is outside [-90, 90] deg")
-        _parse_date(self.date_obs, where)
+        object.__setattr__(self, "times", _checked_times(self.times, self.frames.shape[0], where))
+        for field, key in FIELD_KEYS.items():
+            value = getattr(self, field)
+            if value is not None or field in _REQUIRED_FIELDS:
+                object.__setattr__(self, field, check_header_value(key, value, where))
+        if self.target_xy is not None:
+            if len(self.target_xy) != 2:
+                raise SequenceError(f"{where}: target_xy must be (x, y), got {self.target_xy!r}")
+            object.__setattr__(self, "target_xy", tuple(
+                check_header_value(k, v, where) for k, v in zip(("TARG_X", "TARG_Y"),
+                                                                self.target_xy, strict=True)))
 
     @property
     def n_frames(self) -> int:
@@ -128,43 +169,16 @@ class Sequence:
         return dataclasses.replace(self, **changes)
 
 
-def validate_frames(frames: Any, where: str = "<array>") -> None:
-    """Check a frame cube against the input contract; raise :class:`SequenceError` if unusable.
-
-    Checks: a numpy array of 3 dimensions with frames of 256 x 330 pixels, an integer or real
-    floating dtype, only finite values, and enough frames for the N^s exclusion of Eq. 4
-    (C >= 2 N^s + 2 at the equator).
-    """
-    if not isinstance(frames, np.ndarray):
-        raise SequenceError(f"{where}: frames must be a numpy array, got {type(frames).__name__}")
-    if frames.ndim != 3:
-        raise SequenceError(
-            f"{where}: frames must have shape (C, 256, 330), got {frames.ndim}-D shape "
-            f"{frames.shape}"
-        )
-    if frames.shape[1:] != instrument.FRAME_SHAPE:
-        raise SequenceError(
-            f"{where}: each frame must be 256 x 330 pixels ([x, y]), got "
-            f"{frames.shape[1]} x {frames.shape[2]} (cube shape {frames.shape})"
-        )
-    kind = frames.dtype.kind
-    if kind not in "iuf":
-        raise SequenceError(
-            f"{where}: frames dtype {frames.dtype} is not supported (use integers or floats)"
-        )
-    if kind == "f" and not np.isfinite(frames).all():
-        n_bad = int(np.count_nonzero(~np.isfinite(frames)))
-        raise SequenceError(f"{where}: frames contain {n_bad} NaN or infinite values")
-    n_s = instrument.frame_threshold(0.0)
-    needed = instrument.min_frames_for_exclusion(n_s)
-    if frames.shape[0] < needed:
-        raise SequenceError(
-            f"{where}: {frames.shape[0]} frames are too few: the N^s = {n_s} exclusion of Eq. 4 "
-            f"needs at least {needed}"
-        )
+# Sequence fields that may not be None (the others are optional keywords).
+_REQUIRED_FIELDS: frozenset[str] = frozenset({"frame_rate", "los_ra", "los_dec", "date_obs",
+                                             "seq_id"})
 
 
-def _validate_times(times: np.ndarray, n_frames: int, where: str) -> None:
+def _checked_times(times: Any, n_frames: int, where: str) -> np.ndarray:
+    times = np.asarray(times)
+    if times.dtype.kind not in "iuf":
+        raise SequenceError(f"{where}: times must be numbers, got dtype {times.dtype}")
+    times = times.astype(float, copy=False)
     if times.shape != (n_frames,):
         raise SequenceError(
             f"{where}: times must have one value per frame ({n_frames}), got shape {times.shape}"
@@ -177,73 +191,21 @@ def _validate_times(times: np.ndarray, n_frames: int, where: str) -> None:
             f"{where}: times must increase strictly; t[{bad + 1}] = {times[bad + 1]} s does not "
             f"follow t[{bad}] = {times[bad]} s"
         )
-
-
-def _parse_date(value: Any, where: str) -> None:
-    from astropy.time import Time
-
-    try:
-        Time(str(value), format="isot", scale="utc")
-    except ValueError as exc:
-        raise SequenceError(f"{where}: DATE-OBS {value!r} is not an ISO UTC time ({exc})") from exc
+    return times
 
 
 def _from_header(
     frames: np.ndarray, hdr: dict[str, Any], times: np.ndarray | None, path: Path
 ) -> Sequence:
-    missing = [k for k in REQUIRED_KEYS if k not in hdr]
-    if missing:
-        raise SequenceError(f"{path}: missing required keyword(s) {', '.join(missing)}")
-    frame_rate = float(hdr.get("FRAMERAT", instrument.FRAME_RATE_HZ))
-    if "NFRAMES" in hdr and int(hdr["NFRAMES"]) != frames.shape[0]:
-        raise SequenceError(
-            f"{path}: NFRAMES = {hdr['NFRAMES']} but the cube holds {frames.shape[0]} frames"
-        )
+    where = str(path)
+    validate_frames(frames, where)  # the cube first: the header checks use its frame count
+    fields = header_fields(hdr, frames.shape[0], where)
     if times is None:
-        if not (frame_rate > 0 and math.isfinite(frame_rate)):
-            raise SequenceError(f"{path}: FRAMERAT must be positive, got {frame_rate}")
-        times = np.arange(frames.shape[0], dtype=float) / frame_rate
-    target_xy = None
-    if "TARG_X" in hdr and "TARG_Y" in hdr:
-        target_xy = (float(hdr["TARG_X"]), float(hdr["TARG_Y"]))
-    try:
-        return Sequence(
-            frames=frames,
-            times=times,
-            los_ra=_number(hdr["LOS_RA"], "LOS_RA", path),
-            los_dec=_number(hdr["LOS_DEC"], "LOS_DEC", path),
-            date_obs=str(hdr["DATE-OBS"]),
-            seq_id=str(hdr.get("SEQID") or _stem(path)),
-            frame_rate=frame_rate,
-            target_hip=int(hdr["TARGHIP"]) if hdr.get("TARGHIP") not in (None, "") else None,
-            target_xy=target_xy,
-            sat_lon=float(hdr["SAT_LON"]) if "SAT_LON" in hdr else None,
-            source=str(path),
-        )
-    except SequenceError:
-        raise
-    except (TypeError, ValueError) as exc:
-        raise SequenceError(f"{path}: bad header value ({exc})") from exc
-
-
-def _number(value: Any, key: str, path: Path) -> float:
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        raise SequenceError(f"{path}: {key} must be a number, got {value!r}") from None
-
-
-def _stem(path: Path) -> str:
-    name = path.name
-    for suffix in (".fits.fz", ".fits.gz", ".fits", ".fit", ".fz", ".npz"):
-        if name.lower().endswith(suffix):
-            return name[: -len(suffix)]
-    return path.stem
-
-
-def _is_fits(path: Path) -> bool:
-    suffixes = (".fits", ".fit", ".fits.fz", ".fz", ".fits.gz")
-    return any(path.name.lower().endswith(s) for s in suffixes)
+        times = np.arange(frames.shape[0], dtype=float) / fields["frame_rate"]
+    fields.setdefault("seq_id", sequence_stem(path))
+    if not fields["seq_id"]:
+        fields["seq_id"] = sequence_stem(path)
+    return Sequence(frames=frames, times=times, source=where, **fields)
 
 
 def read_sequence(path: str | os.PathLike[str]) -> Sequence:
@@ -252,9 +214,10 @@ def read_sequence(path: str | os.PathLike[str]) -> Sequence:
     Parameters
     ----------
     path : path-like
-        ``*.fits`` / ``*.fits.fz`` (primary HDU or a tile-compressed image HDU holding the cube,
-        optional ``TIMES`` binary table with column ``T``) or ``*.npz`` (``frames``, optional
-        ``times`` and the header keys as 0-d arrays; pickles are refused).
+        A FITS file (a name ending in one of :data:`FITS_SUFFIXES`: the primary HDU or a
+        tile-compressed image HDU holding the cube, optional ``TIMES`` binary table with
+        column ``T``) or an NPZ file (``frames``, optional ``times`` and the header keys as
+        0-d arrays; pickles are refused).
 
     Returns
     -------
@@ -263,40 +226,88 @@ def read_sequence(path: str | os.PathLike[str]) -> Sequence:
     Raises
     ------
     SequenceError
-        If the file is missing, unreadable, truncated or breaks the input contract.
+        If the file is missing, unreadable, truncated or breaks the input contract
+        (``giirs.contract``): the message names the file and the keyword or the problem. A
+        cube whose declared shape is refused is not decompressed.
     """
     path = Path(path)
     if not path.is_file():
         raise SequenceError(f"{path}: no such file")
-    if path.suffix.lower() == ".npz":
+    suffix = _suffix(path)
+    if suffix in NPZ_SUFFIXES:
         return _read_npz(path)
-    if _is_fits(path):
+    if suffix in FITS_SUFFIXES:
         return _read_fits(path)
-    raise SequenceError(f"{path}: unknown sequence format (expected .fits, .fits.fz or .npz)")
+    raise SequenceError(f"{path}: unknown sequence format (expected a name ending in "
+                        f"{', '.join(SEQUENCE_SUFFIXES)})")
+
+
+def _npy_shape(archive: zipfile.ZipFile, member: str, where: str) -> tuple[int, ...]:
+    """The shape a .npy member declares in its header, read without loading its data."""
+    fmt = np.lib.format
+    with archive.open(member) as fh:
+        version = fmt.read_magic(fh)
+        if version == (1, 0):
+            shape, _, _ = fmt.read_array_header_1_0(fh)
+        elif version == (2, 0):
+            shape, _, _ = fmt.read_array_header_2_0(fh)
+        else:
+            raise SequenceError(f"{where}: NPZ member {member!r} has .npy format version "
+                                f"{version}, which sequences do not use")
+    return shape
+
+
+def _npz_value(array: np.ndarray, key: str, where: str) -> Any:
+    """The single value of a 0-d NPZ header member, as a Python value for the contract."""
+    if array.shape != ():
+        raise SequenceError(f"{where}: {key} must be a single value (a 0-d array), got an "
+                            f"array of shape {array.shape}")
+    if array.dtype.kind not in "biufUS":
+        raise SequenceError(f"{where}: {key} has dtype {array.dtype}, not a number or text")
+    return array.item()
 
 
 def _read_npz(path: Path) -> Sequence:
+    where = str(path)
+    wanted = {_NPZ_KEY.get(k, k): k for k in HEADER_KEYS}
+    members: dict[str, np.ndarray] = {}
     try:
         with np.load(path, allow_pickle=False) as data:
-            members = {name: data[name] for name in data.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise SequenceError(f"{path}: unreadable or truncated NPZ file ({exc})") from exc
-    if "frames" not in members:
-        raise SequenceError(f"{path}: NPZ file has no 'frames' array")
+            if "frames" not in data.files:
+                raise SequenceError(f"{where}: NPZ file has no 'frames' array")
+            check_cube_shape(_npy_shape(data.zip, "frames.npy", where), where)
+            for name in ("frames", "times", *wanted):
+                if name not in data.files:
+                    continue
+                try:
+                    members[name] = data[name]
+                except ValueError as exc:  # an object array (a pickle), or a broken header
+                    raise SequenceError(f"{where}: NPZ member {name!r} cannot be read "
+                                        f"({exc})") from exc
+    except SequenceError:
+        raise
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
+        raise SequenceError(f"{where}: unreadable or truncated NPZ file ({exc})") from exc
     frames = members.pop("frames")
     times = members.pop("times", None)
-    hdr: dict[str, Any] = {}
-    for key in ("NFRAMES", "FRAMERAT", "LOS_RA", "LOS_DEC", "DATE-OBS", "TARGHIP", "TARG_X",
-                "TARG_Y", "SEQID", "SAT_LON"):
-        member = _NPZ_KEY.get(key, key)
-        if member in members:
-            hdr[key] = members[member].item()
-    return _from_header(frames, hdr, None if times is None else np.asarray(times, float), path)
+    hdr = {wanted[name]: _npz_value(array, wanted[name], where)
+           for name, array in members.items()}
+    return _from_header(frames, hdr, times, path)
+
+
+def _declared_shape(header: Any, where: str) -> tuple[int, ...]:
+    """The cube shape ``(NAXIS3, NAXIS2, NAXIS1)`` an image HDU's header declares."""
+    try:
+        naxis = [int(header[f"NAXIS{k}"]) for k in range(int(header["NAXIS"]), 0, -1)]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise SequenceError(f"{where}: image header has no usable NAXISn ({exc})") from exc
+    return tuple(naxis)
 
 
 def _read_fits(path: Path) -> Sequence:
     from astropy.io import fits
 
+    where = str(path)
     try:
         with fits.open(path, memmap=False) as hdul:
             image_hdu = None
@@ -309,28 +320,31 @@ def _read_fits(path: Path) -> Sequence:
             if image_hdu is None:
                 shapes = [getattr(h, "shape", None) for h in hdul]
                 raise SequenceError(
-                    f"{path}: no 3-D image HDU holding the frame cube (HDUs: {shapes})"
+                    f"{where}: no 3-D image HDU holding the frame cube (HDUs: {shapes})"
                 )
+            # The declared size, before the data is read or decompressed.
+            declared = _declared_shape(image_hdu.header, where)
+            check_cube_shape(declared, where)
             frames = np.array(image_hdu.data)
             hdr = dict(hdul[0].header)
-            hdr.update({k: v for k, v in image_hdu.header.items() if k in _HEADER_KEYS})
+            hdr.update({k: v for k, v in image_hdu.header.items() if k in HEADER_KEYS})
             times = None
             if "TIMES" in hdul:
+                rows = hdul["TIMES"].header.get("NAXIS2")
+                if rows != declared[0]:
+                    raise SequenceError(f"{where}: TIMES table declares {rows!r} rows but the "
+                                        f"cube holds {declared[0]} frames")
                 table = hdul["TIMES"].data
                 if table is None or "T" not in table.columns.names:
-                    raise SequenceError(f"{path}: TIMES extension has no column 'T'")
-                times = np.asarray(table["T"], dtype=float)
+                    raise SequenceError(f"{where}: TIMES extension has no column 'T'")
+                times = np.asarray(table["T"])
     except SequenceError:
         raise
     except (OSError, ValueError, TypeError, IndexError, KeyError) as exc:
-        raise SequenceError(f"{path}: unreadable or truncated FITS file ({exc})") from exc
+        raise SequenceError(f"{where}: unreadable or truncated FITS file ({exc})") from exc
     if frames.dtype.byteorder not in ("=", "|"):
         frames = frames.astype(frames.dtype.newbyteorder("="))
     return _from_header(frames, hdr, times, path)
-
-
-_HEADER_KEYS = ("NFRAMES", "FRAMERAT", "LOS_RA", "LOS_DEC", "DATE-OBS", "TARGHIP", "TARG_X",
-                "TARG_Y", "SEQID", "SAT_LON")
 
 
 def write_sequence(
@@ -362,9 +376,10 @@ def write_sequence(
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path}: exists (pass overwrite=True to replace it)")
     path.parent.mkdir(parents=True, exist_ok=True)
-    if path.suffix.lower() == ".npz":
+    suffix = _suffix(path)
+    if suffix in NPZ_SUFFIXES:
         return atomic_write(path, lambda tmp: _write_npz(sequence, tmp, compress))
-    if _is_fits(path):
+    if suffix in FITS_SUFFIXES:
         return atomic_write(path, lambda tmp: _write_fits(sequence, tmp, compress))
     raise SequenceError(f"{path}: unknown sequence format (use .fits or .npz)")
 

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from giirs.outputs import write_text
+from giirs.sequence import sequence_stem
 
 __all__ = [
     "TRUTH_SUFFIX",
@@ -46,7 +47,6 @@ __all__ = [
 TRUTH_SUFFIX: str = ".truth.json"
 _FORMAT = "giirs-truth"
 _VERSION = 1
-_SEQUENCE_SUFFIXES = (".fits.fz", ".fits.gz", ".fits", ".fit", ".fz", ".npz")
 
 
 class TruthError(ValueError):
@@ -212,18 +212,14 @@ def truth_path_for(sequence_path: str | os.PathLike[str]) -> Path:
     Parameters
     ----------
     sequence_path : path-like
-        A sequence file (``.fits``, ``.fits.fz``, ``.fits.gz``, ``.fit``, ``.fz`` or ``.npz``).
+        A sequence file (a name ending in one of ``giirs.sequence.SEQUENCE_SUFFIXES``).
 
     Returns
     -------
     Path
     """
     path = Path(sequence_path)
-    name = path.name
-    for suffix in _SEQUENCE_SUFFIXES:
-        if name.lower().endswith(suffix):
-            return path.with_name(name[: -len(suffix)] + TRUTH_SUFFIX)
-    return path.with_name(path.stem + TRUTH_SUFFIX)
+    return path.with_name(sequence_stem(path) + TRUTH_SUFFIX)
 
 
 def write_truth(path: str | os.PathLike[str], truth: Truth) -> Path:
