@@ -53,6 +53,10 @@ __all__ = ["PipelineConfig", "process", "StarMeasurement", "measure_track", "psf
 DETECTORS = ("stack", "line")
 REFINEMENTS = ("psf", "lsf")
 NOISE_MASKS = ("eq4", "eq1")
+#: At or above this fraction of saturated pixel samples a cube is rejected: the pixel noise
+#: (a median of frame differences, estimate_pixel_noise) then sees only the clipped level, so
+#: no detection threshold built on it means anything (midnight stray light saturates ~2 %).
+SATURATED_SKY_FRACTION = 0.5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -423,6 +427,15 @@ def _run(sequence: Sequence, config: PipelineConfig, recorder: Recorder) -> Sequ
     ):
         saturated = np.count_nonzero(frames >= config.saturation) / frames.size
         recorder.log(f"{100 * saturated:.3f} % of pixel samples saturated", level="WARN")
+        if saturated >= SATURATED_SKY_FRACTION:
+            what = ("every pixel sample" if saturated == 1 else
+                    f"{100 * saturated:.1f} % of the pixel samples")
+            reason = (f"{what} saturated (>= {config.saturation:g} counts): too little sky to "
+                      "measure the noise and find a star")
+            recorder.log(f"status rejected: {reason}", level="WARN")
+            return SequenceResult(sequence.seq_id, "rejected", reason, extra={
+                "detector": config.detector, "n_candidates": 0, "noise_sigma": sigma,
+                "saturated_fraction": saturated, "expected_velocity": velocity})
 
     denoised = unclipped = segmented = None
     if rec or config.detector == "line":

@@ -18,7 +18,7 @@ from astropy.io import fits
 from giirs.batch import find_sequences
 from giirs.cli import main
 from giirs.contract import DATE_OBS_RANGE_UTC, MAX_FLOAT_COUNTS, MAX_FRAMES
-from giirs.pipeline import PipelineConfig, process
+from giirs.pipeline import SATURATED_SKY_FRACTION, PipelineConfig, process
 from giirs.sequence import (
     SEQUENCE_SUFFIXES,
     Sequence,
@@ -208,6 +208,23 @@ def test_float_counts_up_to_the_limit_process_as_the_unscaled_sky():
     assert abs(a.x0 - b.x0) < 1e-9 and abs(a.y0 - b.y0) < 1e-9
 
 
+def test_a_saturated_sky_is_rejected_with_the_reason():
+    seq = read_sequence(SAMPLE / "bright_single.fits")
+    blind = process(seq.replace(frames=np.full(SHAPE, 4095, np.uint16)))
+    assert blind.status == "rejected" and blind.stars == ()
+    assert blind.reason.startswith("every pixel sample saturated (>= 4095 counts)")
+    half = seq.frames.copy()
+    half[:, : int(256 * (SATURATED_SKY_FRACTION + 0.1))] = 4095
+    mostly = process(seq.replace(frames=half))
+    fraction = np.mean(half >= 4095)
+    assert mostly.status == "rejected" and mostly.extra["saturated_fraction"] == fraction
+    assert mostly.reason.startswith(f"{100 * fraction:.1f} % of the pixel samples saturated")
+    # midnight stray light saturates ~2 % and is measured, not rejected
+    midnight = process(read_sequence(SAMPLE / "midnight.fits"))
+    assert 0 < midnight.extra["saturated_fraction"] < SATURATED_SKY_FRACTION
+    assert midnight.status != "rejected"
+
+
 def test_a_compressed_cube_declaring_a_huge_size_is_refused_unread(tmp_path):
     path = tmp_path / "bomb.fits"
     shutil.copy(SAMPLE / "bright_single.fits", path)
@@ -300,6 +317,8 @@ def bad_folder(tmp_path_factory, fits_template) -> tuple[Path, dict[str, str]]:
     frames[0, 0, 0] = 4096
     _cube_file(folder / "adc.npz", frames)
     expected["adc.npz"] = "invalid"
+    _cube_file(folder / "blind.npz", np.full(SHAPE, 4095, np.uint16))
+    expected["blind.npz"] = "rejected"
     (folder / "truncated.fits").write_bytes((SAMPLE / "two_stars.fits").read_bytes()[:30000])
     expected["truncated.fits"] = "invalid"
     for name in ("bright_single", "two_stars"):
@@ -329,6 +348,7 @@ def test_a_batch_goes_past_every_bad_file(tmp_path, bad_folder, capsys):
                     read_sequence(row["file"])
             assert row["reason"] == str(exc.value) and row["reason"].startswith(row["file"])
     written = sorted(p.name for p in out.glob("*.result.json"))
-    assert written == sorted(["bright_single.result.json", "two_stars.result.json"])
+    assert written == sorted(["bright_single.result.json", "two_stars.result.json",
+                              "blind.result.json"])
     err = capsys.readouterr().err
     assert err.count("giirs process: invalid: ") == list(expected.values()).count("invalid")
