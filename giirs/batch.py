@@ -10,7 +10,6 @@ status ``error``. The table has one row per file and is also written as ``<out>/
 from __future__ import annotations
 
 import concurrent.futures as cf
-import dataclasses
 import os
 from collections.abc import Iterable
 from pathlib import Path
@@ -111,22 +110,8 @@ def process_file(
 
 def _work(args: tuple[str, str | None, dict[str, Any] | None, str]) -> dict[str, Any]:
     path, out_dir, config_dict, record = args
-    config = _config_from_dict(config_dict) if config_dict else None
+    config = PipelineConfig.from_dict(config_dict) if config_dict else None
     return process_file(path, out_dir, config, record)
-
-
-def _config_from_dict(d: dict[str, Any]) -> PipelineConfig:
-    from giirs.fit import PsfFitConfig
-    from giirs.trajectory import DetectionConfig
-
-    d = dict(d)
-    d["detection"] = DetectionConfig(**d["detection"])
-    d["psf"] = PsfFitConfig(**d["psf"])
-    if d.get("recognition") is not None:
-        from giirs.recognition import RecognitionConfig
-
-        d["recognition"] = RecognitionConfig(**d["recognition"])
-    return PipelineConfig(**d)
 
 
 def process_files(
@@ -160,7 +145,7 @@ def process_files(
     if out_dir is not None:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
     workers = min(workers or os.cpu_count() or 1, max(len(paths), 1))
-    config_dict = dataclasses.asdict(config) if config is not None else None
+    config_dict = config.to_dict() if config is not None else None
     jobs = [(str(p), None if out_dir is None else str(out_dir), config_dict, record)
             for p in paths]
     bar = tqdm(total=len(jobs), unit="seq", disable=not progress or len(jobs) < 2)

@@ -25,6 +25,7 @@ import dataclasses
 import json
 import math
 import time
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -122,10 +123,46 @@ class PipelineConfig:
         return self.recognition if self.recognition is not None else RecognitionConfig()
 
     def to_dict(self) -> dict[str, Any]:
+        """Plain values only (nested configurations as dicts), for JSON and other processes."""
         return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> PipelineConfig:
+        """The configuration :meth:`to_dict` (or its JSON form) describes.
+
+        Parameters
+        ----------
+        d : mapping
+            Field -> value; ``detection``, ``psf`` and ``recognition`` are mappings of their
+            own configurations' fields (``recognition`` may be None). Missing fields take
+            their defaults.
+
+        Raises
+        ------
+        ValueError
+            For keys that are no field, naming them (and the nested configuration).
+        """
+        fields = _known_fields(cls, d, "PipelineConfig")
+        nested: dict[str, type] = {"detection": DetectionConfig, "psf": PsfFitConfig}
+        if fields.get("recognition") is not None:  # the catalogue is imported only then
+            from giirs.recognition import RecognitionConfig
+
+            nested["recognition"] = RecognitionConfig
+        for name, klass in nested.items():
+            if name in fields and not isinstance(fields[name], klass):
+                fields[name] = klass(**_known_fields(klass, fields[name], name))
+        return cls(**fields)
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
+
+
+def _known_fields(klass: type, d: Mapping[str, Any], what: str) -> dict[str, Any]:
+    names = {f.name for f in dataclasses.fields(klass)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ValueError(f"unknown {what} key(s): {', '.join(map(repr, unknown))}")
+    return dict(d)
 
 
 @dataclasses.dataclass(frozen=True)
