@@ -5,6 +5,8 @@ recording when a policy asks for one), so a crash or a bad file costs only that 
 that breaks the input contract (giirs.contract) writes nothing and is reported in the returned
 table with status ``invalid`` and the reason; one whose reader fails in an unforeseen way gets
 status ``error``. The table has one row per file and is also written as ``<out>/results.csv``.
+A run first checks its output folder (giirs.outputs.prepare_output_folder) and removes the
+temporaries that killed writers left in it.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from giirs.outputs import atomic_write
+from giirs.outputs import atomic_write, prepare_output_folder, remove_stale_temporaries
 from giirs.pipeline import PipelineConfig, process
 from giirs.sequence import SequenceError, is_sequence_file, read_sequence
 
@@ -130,7 +132,8 @@ def process_files(
     paths : iterable of path-like
         Sequence files.
     out_dir : path-like or None
-        Output folder (created); None writes nothing.
+        Output folder (created; temporaries of writers that are gone are removed from it);
+        None writes nothing.
     config : PipelineConfig, optional
     record : str
         Recording policy for every sequence.
@@ -138,12 +141,18 @@ def process_files(
         Processes to use; default one per core (1 runs in this process).
     progress : bool
         Show a progress bar (tqdm) on standard error.
+
+    Raises
+    ------
+    giirs.outputs.OutputFolderError
+        When ``out_dir`` is a file, cannot be created or is not writable (before any work).
     """
     from tqdm import tqdm
 
     paths = [Path(p) for p in paths]
     if out_dir is not None:
-        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        prepare_output_folder(out_dir)
+        remove_stale_temporaries(out_dir)
     workers = min(workers or os.cpu_count() or 1, max(len(paths), 1))
     config_dict = config.to_dict() if config is not None else None
     jobs = [(str(p), None if out_dir is None else str(out_dir), config_dict, record)

@@ -1,22 +1,26 @@
 """The giirs command line: process and demo on real sequence files."""
 
 import json
+import os
 import shutil
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
 import pandas as pd
+import pytest
 
 from giirs.cli import main
+from giirs.outputs import temporary_path
 
 SAMPLE = Path(__file__).resolve().parents[1] / "sample_data"
 
 
 def test_help_lists_the_commands(capsys):
-    try:
+    with pytest.raises(SystemExit) as exc:
         main(["--help"])
-    except SystemExit as exc:
-        assert exc.code == 0
+    assert exc.value.code == 0
     out = capsys.readouterr().out
     for name in ("simulate", "process", "reproduce", "demo", "view"):
         assert name in out
@@ -71,3 +75,60 @@ def test_demo_compares_with_truth(tmp_path, capsys):
     assert "centroid error" in out
     line = next(ln for ln in out.splitlines() if "bright_single" in ln and " error " in ln)
     assert float(line.split("error")[1].split()[0]) < 0.01
+
+
+def _unwritable_folder(tmp_path: Path) -> Path:
+    """A folder no file can be created in, even by root (who ignores permission bits)."""
+    if os.geteuid() != 0:
+        folder = tmp_path / "locked"
+        folder.mkdir()
+        folder.chmod(0o500)
+        return folder
+    for candidate in (Path("/sys"), Path("/proc")):  # kernel file systems refuse new files
+        probe = candidate / ".giirs-write-check"
+        try:
+            probe.touch()
+        except OSError:
+            return candidate
+        probe.unlink()
+    pytest.skip("no folder here refuses writes to root")
+
+
+@pytest.mark.parametrize("argv", [
+    ["process", str(SAMPLE / "bright_single.fits"), "--record", "off", "--no-progress"],
+    ["simulate", "single"],
+    ["simulate", "--sample-data"],
+    ["reproduce", "table2", "--no-progress"],
+    ["demo", "--data", str(SAMPLE), "--record", "off", "--no-progress"],
+], ids=["process", "simulate", "sample-data", "reproduce", "demo"])
+@pytest.mark.parametrize("kind", ["file", "below-a-file", "not-writable"])
+def test_an_unusable_output_folder_is_one_line_and_exit_2(tmp_path, capsys, argv, kind):
+    afile = tmp_path / "taken"
+    afile.write_text("x")
+    folder = {"file": afile, "below-a-file": afile / "sub",
+              "not-writable": _unwritable_folder(tmp_path)}[kind]
+    argv = [*argv, str(folder)] if argv[-1] == "--sample-data" else [*argv, "--out", str(folder)]
+    before = sorted(tmp_path.rglob("*"))
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"giirs {argv[0]}: {folder}: "), captured.err
+    assert {"file": "is a file", "below-a-file": "cannot create",
+            "not-writable": "not writable"}[kind] in lines[0]
+    assert captured.out == "" and sorted(tmp_path.rglob("*")) == before  # no work was done
+
+
+def test_a_batch_removes_the_temporaries_of_dead_writers(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    dead_pid = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                              capture_output=True, text=True, check=True).stdout.strip()
+    live = temporary_path(out / "a.result.json")  # this process: a live writer
+    dead = live.with_name(live.name.replace(f"-{os.getpid()}-", f"-{dead_pid}-"))
+    for p in (live, dead):
+        p.write_text("{")
+    code = main(["process", str(SAMPLE / "empty.fits"), "--out", str(out), "--record", "off",
+                 "--workers", "1", "--no-progress"])
+    assert code == 0
+    assert live.exists() and not dead.exists()
+    assert (out / "empty.result.json").exists()

@@ -149,8 +149,9 @@ def _run(argv: list[str]) -> int:
 
 
 def test_cli_help_documents_every_option(capsys):
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit) as exc:
         _parser().parse_args(["simulate", "--help"])
+    assert exc.value.code == 0
     text = capsys.readouterr().out
     for opt in ("--day", "--sample-data", "--magnitude", "--sigma-n", "--seed", "--out",
                 "--format", "--count", "--exposure", "--strength", "--hot-pixels",

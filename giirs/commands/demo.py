@@ -7,12 +7,13 @@ import argparse
 import sys
 from pathlib import Path
 
+from giirs.commands.options import add_command, add_out_option
 from giirs.commands.process import add_pipeline_options, config_for, print_summary
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "demo",
+    p = add_command(
+        sub, "demo", run,
         help="process sample_data/ (simulated first if missing) and compare with the truth",
         description="Run the pipeline on every sequence of the sample data folder, write "
         "<out>/<seqid>.result.json, <out>/results.csv and Rerun recordings <out>/<seqid>.rrd, "
@@ -20,22 +21,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--data", type=Path, default=Path("sample_data"),
                    help="folder of sequences (default: sample_data; simulated when empty)")
-    p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default: out)")
+    add_out_option(p, "out", "results and recordings")
     add_pipeline_options(p)
-    p.set_defaults(func=run, record="full")
+    p.set_defaults(record="full")
 
 
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from giirs.batch import find_sequences, process_files
+    from giirs.outputs import prepare_output_folder
     from giirs.result import SequenceResult
     from giirs.truth import TruthError, read_truth
 
+    prepare_output_folder(args.out)
     paths = find_sequences([args.data]) if args.data.is_dir() else []
     if not paths:
         from giirs.simulate.presets import write_sample_data
 
+        prepare_output_folder(args.data)
         print(f"no sequences in {args.data}: simulating the sample data set", file=sys.stderr)
         write_sample_data(args.data)
         paths = find_sequences([args.data])

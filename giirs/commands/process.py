@@ -6,11 +6,14 @@ import argparse
 import sys
 from pathlib import Path
 
+from giirs.commands.options import add_command, add_out_option, add_progress_option, positive_int
+from giirs.sequence import SEQUENCE_SUFFIXES
+
 POLICIES = ("off", "summary", "failures", "full")
 
 
 def add_pipeline_options(p: argparse.ArgumentParser) -> None:
-    """Options shared by ``process`` and ``demo``."""
+    """Options shared by ``process`` and ``demo``: method, recording, workers, progress."""
     p.add_argument("--method", choices=("ours", "paper"), default="ours",
                    help="ours: co-moving matched-filter detection + trajectory PSF fit (default); "
                         "paper: the paper's line search on the fused image + COM + LSF")
@@ -18,26 +21,26 @@ def add_pipeline_options(p: argparse.ArgumentParser) -> None:
                    help="Rerun recordings <out>/<seqid>.rrd: off, summary (result only), "
                         "failures (everything for sequences that fail or look anomalous, the "
                         "summary for the rest; default), full (everything)")
-    p.add_argument("--workers", type=int, default=None,
+    p.add_argument("--workers", type=positive_int, default=None,
                    help="processes to use (default: one per core)")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    add_progress_option(p)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "process",
+    p = add_command(
+        sub, "process", run,
         help="run the star-sensing pipeline on sequence files",
         description="Detect, fit (and, with TARGHIP, recognise) the stars of each sequence; "
         "write <out>/<seqid>.result.json per sequence and <out>/results.csv with one row each. "
-        "A file that cannot be read writes nothing and is listed as invalid; the exit code is "
-        "1 if any file was invalid or any sequence ended in error.",
+        "A file that breaks the input contract writes nothing and is listed as invalid with "
+        "the reason, and the run goes on. Exit code 0 when every file was processed, 1 if any "
+        "file was invalid or any sequence ended in error, 2 for a usage error (no input, an "
+        "output folder that is a file or not writable).",
     )
     p.add_argument("inputs", nargs="+", type=Path, metavar="SEQ",
-                   help="sequence files (.fits, .fits.fz, .npz) or folders of them")
-    p.add_argument("--out", type=Path, default=Path("out"),
-                   help="output folder (default: out)")
+                   help=f"sequence files ({', '.join(SEQUENCE_SUFFIXES)}) or folders of them")
+    add_out_option(p, "out", "<seqid>.result.json, results.csv and recordings")
     add_pipeline_options(p)
-    p.set_defaults(func=run)
 
 
 def config_for(method: str):
@@ -63,7 +66,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"results: {args.out}/<seqid>.result.json, {args.out}/results.csv", file=sys.stderr)
     bad = table["status"].isin(["invalid", "error"])
     for _, row in table[bad].iterrows():
-        print(f"giirs process: {row['file']}: {row['status']}: {row['reason']}", file=sys.stderr)
+        # a reader's reason names the file already; the pipeline's does not
+        where = "" if str(row["reason"]).startswith(row["file"]) else f"{row['file']}: "
+        print(f"giirs process: {row['status']}: {where}{row['reason']}", file=sys.stderr)
     return 1 if bad.any() else 0
 
 

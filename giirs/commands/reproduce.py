@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
+
+from giirs.commands.options import add_command, add_out_option, add_progress_option
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     from giirs.reproduce import REGISTRY
 
-    p = sub.add_parser(
-        "reproduce",
+    p = add_command(
+        sub, "reproduce", run,
         help="reproduce a table of the paper (ours beside the paper's numbers)",
         description="Simulate, measure and print one of the paper's tables beside the paper's "
         "own figures. A small sample runs in seconds; --full runs the paper's whole grid.",
@@ -21,15 +22,15 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "<out>/results.md with all of them")
     p.add_argument("--full", action="store_true", help="the paper's full grid (slow)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--out", type=Path, default=Path("out/reproduce"),
-                   help="folder for the markdown, CSV and PNG outputs (default out/reproduce)")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    p.set_defaults(func=run)
+    add_out_option(p, "out/reproduce", "the markdown, CSV and PNG outputs")
+    add_progress_option(p)
 
 
 def run(args: argparse.Namespace) -> int:
+    from giirs.outputs import prepare_output_folder, write_text
     from giirs.reproduce import REGISTRY, load
 
+    prepare_output_folder(args.out)
     names = sorted(REGISTRY) if args.name == "all" else [args.name]
     sections = []
     for name in names:
@@ -49,6 +50,6 @@ def run(args: argparse.Namespace) -> int:
         head = (f"# Reproduced tables\n\n`giirs reproduce all{' --full' if args.full else ''}`"
                 f", giirs {__version__}, seed {args.seed}, {grid}, {stamp}.\n\n")
         out = args.out / "results.md"
-        out.write_text(head + "\n".join(sections))
+        write_text(out, head + "\n".join(sections))
         print(f"wrote {out}", file=sys.stderr)
     return 0

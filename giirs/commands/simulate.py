@@ -8,9 +8,20 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
+
+from giirs.commands.options import (
+    add_command,
+    add_out_option,
+    argument_type,
+    count,
+    finite,
+    non_negative,
+    positive_int,
+)
 
 #: Kept here (not imported) so that ``giirs --help`` does not import numpy.
 PRESET_NAMES: tuple[str, ...] = ("single", "faint", "two-star", "midnight", "corner", "empty")
@@ -29,61 +40,36 @@ its ground truth in <OUT>/<seqid>.truth.json (never inside the sequence file).
 """
 
 
-def _finite(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
-    return value
+_step = argument_type(float, "a number", lambda v: 0 < v <= 1440, "in (0, 1440] minutes")
 
 
-def _non_negative(text: str) -> float:
-    value = _finite(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
-    return value
-
-
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    value = _count(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
-    return value
-
-
-def _step(text: str) -> float:
-    value = _finite(text)
-    if not 0 < value <= 1440:
-        raise argparse.ArgumentTypeError(f"must be in (0, 1440] minutes, got {text!r}")
-    return value
-
-
-def _date(text: str) -> str:
+def _iso_date(text: str) -> str:
     import datetime as dt
 
-    try:
-        dt.date.fromisoformat(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a YYYY-MM-DD date: {text!r}") from None
+    dt.date.fromisoformat(text)  # ValueError for anything but YYYY-MM-DD
     return text
+
+
+_date = argument_type(_iso_date, "a YYYY-MM-DD date")
+
+#: Options that override one field of the preset (giirs.simulate.PresetOptions, same name):
+#: flag, argument type, metavar, help.
+_OVERRIDES: tuple[tuple[str, Callable[[str], Any], str, str], ...] = (
+    ("--magnitude", finite, "M", "magnitude of the target star"),
+    ("--sigma-n", non_negative, "S", "standard deviation of the white noise, counts"),
+    ("--exposure", non_negative, "TAU",
+     "exposure time, seconds, 0 = instantaneous; every preset uses 1/f = 0.333 s"),
+    ("--strength", non_negative, "S", "stray-light strength, midnight 1 and the others 0; "
+     "with --day a factor on the strength from the local time"),
+    ("--hot-pixels", count, "N", "number of hot pixels in the fixed pattern"),
+    ("--cosmic-rays", count, "N", "single-frame impulse hits per sequence"),
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``simulate`` sub-command to the ``giirs`` parser."""
-    p = sub.add_parser(
-        "simulate",
+    p = add_command(
+        sub, "simulate", run,
         help="write simulated sequences (FITS/NPZ) with truth sidecars",
         description="Simulate GIIRS star-sensing sequences (24 frames of 256 x 330 px at 3 Hz,\n"
         "Section IV-A of the paper): drifting stars with the pixel-integrated Gaussian PSF,\n"
@@ -101,27 +87,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sample-data", type=Path, metavar="DIR",
                    help="(re)create the sample data set in DIR deterministically and exit "
                    "(no other option applies)")
-    p.add_argument("--magnitude", type=_finite, metavar="M",
-                   help="magnitude of the target star (default: the preset's)")
-    p.add_argument("--sigma-n", type=_non_negative, metavar="S",
-                   help="standard deviation of the white noise, counts (default: the preset's)")
+    for flag, kind, metavar, text in _OVERRIDES:
+        p.add_argument(flag, type=kind, metavar=metavar, help=f"{text} (default: the preset's)")
     p.add_argument("--seed", type=int, default=0, metavar="N",
                    help="random seed of the per-frame noise (default 0)")
-    p.add_argument("--out", type=Path, default=Path("out/simulate"), metavar="DIR",
-                   help="output folder (default out/simulate)")
+    add_out_option(p, "out/simulate", "the sequences and their truth sidecars")
     p.add_argument("--format", choices=("fits", "npz"), default="fits",
                    help="sequence file format (default fits)")
-    p.add_argument("--count", type=_positive_int, default=1, metavar="N",
+    p.add_argument("--count", type=positive_int, default=1, metavar="N",
                    help="number of sequences of the preset, with different noise (default 1)")
-    p.add_argument("--exposure", type=_non_negative, metavar="TAU",
-                   help="exposure time, seconds (default 1/f = 0.333 s; 0 = instantaneous)")
-    p.add_argument("--strength", type=_non_negative, metavar="S",
-                   help="stray-light strength (midnight default 1; others 0); with --day a "
-                   "factor on the strength from the local time")
-    p.add_argument("--hot-pixels", type=_count, metavar="N",
-                   help="number of hot pixels in the fixed pattern (default: the preset's)")
-    p.add_argument("--cosmic-rays", type=_count, metavar="N",
-                   help="single-frame impulse hits per sequence (default: the preset's)")
     p.add_argument("--no-quantize", action="store_true",
                    help="write float32 frames without rounding (no 0.29-count quantisation "
                    "noise)")
@@ -130,7 +104,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--step-minutes", type=_step, default=30.0, metavar="M",
                    help="--day: minutes of local time between sequences (default 30 = 48 "
                    "sequences)")
-    p.set_defaults(func=run, _parser=p)
+    p.set_defaults(_parser=p)
 
 
 def _check(args: argparse.Namespace) -> None:
@@ -148,18 +122,21 @@ def _check(args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run ``giirs simulate``; returns the exit code."""
     _check(args)
+    from giirs.outputs import prepare_output_folder
     from giirs.simulate import presets
 
     if args.sample_data is not None:
+        prepare_output_folder(args.sample_data)
         paths = presets.write_sample_data(args.sample_data, echo=print)
         print(f"sample data: {len(paths)} sequences in {args.sample_data}", file=sys.stderr)
         return 0
+    overrides = {dest: getattr(args, dest)
+                 for dest in (flag[2:].replace("-", "_") for flag, *_ in _OVERRIDES)}
     options = presets.PresetOptions(
-        magnitude=args.magnitude, sigma_n=args.sigma_n, seed=args.seed, count=args.count,
-        exposure=args.exposure, strength=args.strength, hot_pixels=args.hot_pixels,
-        cosmic_rays=args.cosmic_rays, quantize=not args.no_quantize, date=args.date,
-        step_minutes=args.step_minutes,
+        **overrides, seed=args.seed, count=args.count, quantize=not args.no_quantize,
+        date=args.date, step_minutes=args.step_minutes,
     )
+    prepare_output_folder(args.out)
     name = "day" if args.day else args.preset
     results = presets.make_preset(name, options)
     paths = presets.write_outputs(results, args.out, args.format, echo=print)

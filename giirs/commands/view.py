@@ -5,10 +5,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from giirs.commands.options import add_command
+
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "view",
+    p = add_command(
+        sub, "view", run,
         help="serve .rrd recordings to the web viewer on 127.0.0.1 (no desktop needed)",
         description="Serve Rerun recordings of giirs sequences to the Rerun web viewer, on the "
         "loopback interface only, and print the URL to open. Runs until Ctrl-C. Through an "
@@ -19,7 +21,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="gRPC port of the recording server (default 9877)")
     p.add_argument("--web-port", type=int, default=9090,
                    help="HTTP port of the web viewer (default 9090)")
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
