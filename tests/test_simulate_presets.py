@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
@@ -10,6 +9,7 @@ import numpy as np
 import pytest
 
 from giirs import instrument
+from giirs.cli import main
 from giirs.commands import simulate as simulate_cmd
 from giirs.sequence import read_sequence
 from giirs.simulate import PresetOptions, make_preset, straylight_strength, write_sample_data
@@ -137,20 +137,13 @@ def test_day_preset():
 # ---------------------------------------------------------------- CLI
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="giirs")
-    simulate_cmd.register(parser.add_subparsers(dest="command"))
-    return parser
-
-
 def _run(argv: list[str]) -> int:
-    args = _parser().parse_args(["simulate", *argv])
-    return args.func(args)
+    return main(["simulate", *argv])
 
 
 def test_cli_help_documents_every_option(capsys):
     with pytest.raises(SystemExit) as exc:
-        _parser().parse_args(["simulate", "--help"])
+        _run(["--help"])
     assert exc.value.code == 0
     text = capsys.readouterr().out
     for opt in ("--day", "--sample-data", "--magnitude", "--sigma-n", "--seed", "--out",
