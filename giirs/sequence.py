@@ -12,6 +12,7 @@ Writes go to a temporary file renamed into place, so no half-written sequence is
 from __future__ import annotations
 
 import dataclasses
+import gzip
 import os
 import zipfile
 from pathlib import Path
@@ -360,7 +361,9 @@ def write_sequence(
     ----------
     sequence : Sequence
     path : path-like
-        ``*.fits`` (tile-compressed image HDU when ``compress``, else primary HDU) or ``*.npz``.
+        A name ending in one of :data:`FITS_SUFFIXES` (tile-compressed image HDU when
+        ``compress``, else primary HDU; ``*.fits.gz``: the primary HDU, the whole file
+        gzipped) or ``*.npz``.
     compress : bool
         FITS: lossless Rice tile compression of integer cubes (floats are stored uncompressed so
         that they round-trip exactly). NPZ: zip deflate.
@@ -380,7 +383,9 @@ def write_sequence(
     if suffix in NPZ_SUFFIXES:
         return atomic_write(path, lambda tmp: _write_npz(sequence, tmp, compress))
     if suffix in FITS_SUFFIXES:
-        return atomic_write(path, lambda tmp: _write_fits(sequence, tmp, compress))
+        gzipped = suffix == ".fits.gz"  # as the name says: the whole file, no tiles inside
+        return atomic_write(path, lambda tmp: _write_fits(sequence, tmp, compress and not gzipped,
+                                                         gzipped))
     raise SequenceError(f"{path}: unknown sequence format (use .fits or .npz)")
 
 
@@ -392,7 +397,7 @@ def _write_npz(sequence: Sequence, tmp: Path, compress: bool) -> None:
         (np.savez_compressed if compress else np.savez)(fh, **arrays)
 
 
-def _write_fits(sequence: Sequence, tmp: Path, compress: bool) -> None:
+def _write_fits(sequence: Sequence, tmp: Path, compress: bool, gzipped: bool = False) -> None:
     from astropy.io import fits
 
     primary = fits.PrimaryHDU()
@@ -412,4 +417,8 @@ def _write_fits(sequence: Sequence, tmp: Path, compress: bool) -> None:
     if not np.allclose(sequence.times, nominal, rtol=0, atol=1e-9):
         col = fits.Column(name="T", format="D", unit="s", array=sequence.times)
         hdus.append(fits.BinTableHDU.from_columns([col], name="TIMES"))
-    fits.HDUList(hdus).writeto(tmp, overwrite=True, checksum=True)
+    if gzipped:  # astropy gzips by the file name, and a temporary's name ends in .tmp
+        with gzip.open(tmp, "wb", compresslevel=6) as fh:  # zlib's default level
+            fits.HDUList(hdus).writeto(fh, checksum=True)
+    else:
+        fits.HDUList(hdus).writeto(tmp, overwrite=True, checksum=True)

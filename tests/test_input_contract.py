@@ -278,16 +278,17 @@ def test_every_sequence_suffix_is_found_and_read(tmp_path):
     folder.mkdir()
     for suffix in SEQUENCE_SUFFIXES:
         name = f"s{suffix.replace('.', '_')}{suffix}"
-        if suffix == ".fits.gz":
-            plain = write_sequence(template, tmp_path / "plain.fits", compress=False)
-            (folder / name).write_bytes(gzip.compress(plain.read_bytes()))
-        else:
-            write_sequence(template.replace(seq_id=name), folder / name)
+        write_sequence(template.replace(seq_id=name), folder / name)
+    gz = folder / "s_fits_gz.fits.gz"
+    assert gz.read_bytes()[:2] == b"\x1f\x8b"  # written gzipped, as its name says
+    plain = write_sequence(template, tmp_path / "plain.fits", compress=False)
+    (folder / "other.fits.gz").write_bytes(gzip.compress(plain.read_bytes()))  # gzip's own
     (folder / "S_UPPER.FITS").write_bytes((folder / "s_fits.fits").read_bytes())
     (folder / "notes.txt").write_text("not a sequence")
     found = find_sequences([folder])
     assert sorted(p.name for p in found) == sorted(
-        [f"s{s.replace('.', '_')}{s}" for s in SEQUENCE_SUFFIXES] + ["S_UPPER.FITS"])
+        [f"s{s.replace('.', '_')}{s}" for s in SEQUENCE_SUFFIXES]
+        + ["S_UPPER.FITS", "other.fits.gz"])
     for path in found:
         seq = read_sequence(path)
         assert np.array_equal(seq.frames, template.frames), path
