@@ -2,10 +2,10 @@
 
 Everything read from a sequence file is data from outside, so each value is checked here, in
 one place, before any use: the cube's declared shape (checked from the file's header before a
-compressed cube is decompressed), its dtype and the range of its counts, and every header
-keyword's type and plausible range. Each check raises :class:`SequenceError` with one line
-naming the file (or array) and the problem; ``giirs.sequence`` applies them when a sequence is
-read and whenever a :class:`~giirs.sequence.Sequence` is built.
+compressed cube is decompressed), its dtype and the range of its counts, the frame times, and
+every header keyword's type and plausible range. Each check raises :class:`SequenceError`
+with one line naming the file (or array) and the problem; ``giirs.sequence`` applies them
+when a sequence is read and whenever a :class:`~giirs.sequence.Sequence` is built.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ __all__ = [
     "SequenceError",
     "check_cube_shape",
     "check_header_value",
+    "check_times",
     "header_fields",
     "validate_frames",
 ]
@@ -140,6 +141,38 @@ def validate_frames(frames: Any, where: str = "<array>") -> None:
         raise SequenceError(
             f"{where}: float counts up to {max(-lo, hi):.3g} overflow the pipeline's float32 "
             f"arithmetic (|counts| must stay within {MAX_FLOAT_COUNTS:.3g})")
+
+
+def check_times(times: Any, n_frames: int, where: str) -> np.ndarray:
+    """Check frame times: numbers, one per frame, finite, strictly increasing.
+
+    Returns
+    -------
+    ndarray of float, shape (n_frames,)
+        The times in seconds.
+
+    Raises
+    ------
+    SequenceError
+        Naming ``where`` and the first problem found.
+    """
+    times = np.asarray(times)
+    if times.dtype.kind not in "iuf":
+        raise SequenceError(f"{where}: times must be numbers, got dtype {times.dtype}")
+    times = times.astype(float, copy=False)
+    if times.shape != (n_frames,):
+        raise SequenceError(
+            f"{where}: times must have one value per frame ({n_frames}), got shape {times.shape}"
+        )
+    if not np.isfinite(times).all():
+        raise SequenceError(f"{where}: times contain NaN or infinite values")
+    if n_frames > 1 and not (np.diff(times) > 0).all():
+        bad = int(np.argmax(~(np.diff(times) > 0)))
+        raise SequenceError(
+            f"{where}: times must increase strictly; t[{bad + 1}] = {times[bad + 1]} s does not "
+            f"follow t[{bad}] = {times[bad]} s"
+        )
+    return times
 
 
 def _number(value: Any, key: str, where: str, what: str = "a number") -> float:

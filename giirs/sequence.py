@@ -28,6 +28,7 @@ from giirs.contract import (
     SequenceError,
     check_cube_shape,
     check_header_value,
+    check_times,
     header_fields,
     validate_frames,
 )
@@ -125,13 +126,14 @@ class Sequence:
     def __post_init__(self) -> None:
         where = self.source or str(self.seq_id)
         validate_frames(self.frames, where)
-        object.__setattr__(self, "times", _checked_times(self.times, self.frames.shape[0], where))
+        object.__setattr__(self, "times", check_times(self.times, self.frames.shape[0], where))
         for field, key in FIELD_KEYS.items():
             value = getattr(self, field)
             if value is not None or field in _REQUIRED_FIELDS:
                 object.__setattr__(self, field, check_header_value(key, value, where))
         if self.target_xy is not None:
-            if len(self.target_xy) != 2:
+            if not isinstance(self.target_xy, (tuple, list, np.ndarray)) or len(
+                    self.target_xy) != 2:
                 raise SequenceError(f"{where}: target_xy must be (x, y), got {self.target_xy!r}")
             object.__setattr__(self, "target_xy", tuple(
                 check_header_value(k, v, where) for k, v in zip(("TARG_X", "TARG_Y"),
@@ -173,26 +175,6 @@ class Sequence:
 # Sequence fields that may not be None (the others are optional keywords).
 _REQUIRED_FIELDS: frozenset[str] = frozenset({"frame_rate", "los_ra", "los_dec", "date_obs",
                                              "seq_id"})
-
-
-def _checked_times(times: Any, n_frames: int, where: str) -> np.ndarray:
-    times = np.asarray(times)
-    if times.dtype.kind not in "iuf":
-        raise SequenceError(f"{where}: times must be numbers, got dtype {times.dtype}")
-    times = times.astype(float, copy=False)
-    if times.shape != (n_frames,):
-        raise SequenceError(
-            f"{where}: times must have one value per frame ({n_frames}), got shape {times.shape}"
-        )
-    if not np.isfinite(times).all():
-        raise SequenceError(f"{where}: times contain NaN or infinite values")
-    if n_frames > 1 and not (np.diff(times) > 0).all():
-        bad = int(np.argmax(~(np.diff(times) > 0)))
-        raise SequenceError(
-            f"{where}: times must increase strictly; t[{bad + 1}] = {times[bad + 1]} s does not "
-            f"follow t[{bad}] = {times[bad]} s"
-        )
-    return times
 
 
 def _from_header(
