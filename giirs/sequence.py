@@ -323,6 +323,8 @@ def _read_fits(path: Path) -> Sequence:
                 times = np.asarray(table["T"])
     except SequenceError:
         raise
+    except fits.VerifyError as exc:  # a card astropy cannot parse, e.g. FRAMERAT= 3.0.0
+        raise SequenceError(f"{where}: a header card cannot be parsed ({exc})") from exc
     except (OSError, ValueError, TypeError, IndexError, KeyError) as exc:
         raise SequenceError(f"{where}: unreadable or truncated FITS file ({exc})") from exc
     if frames.dtype.byteorder not in ("=", "|"):

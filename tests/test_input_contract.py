@@ -143,6 +143,19 @@ def test_bad_npz_members_are_named(tmp_path, case, changes, keyword, message):
     _assert_names(write_bad_npz(tmp_path / f"{case}.npz", changes), keyword, message)
 
 
+def write_unparsable_card(path: Path, template: Path) -> Path:
+    data = bytearray(template.read_bytes())
+    at = data.find(b"FRAMERAT=")
+    data[at : at + 80] = b"FRAMERAT= 3.0.0x".ljust(80)  # no FITS value astropy can parse
+    path.write_bytes(bytes(data))
+    return path
+
+
+def test_an_unparsable_fits_card_is_named(tmp_path, fits_template):
+    path = write_unparsable_card(tmp_path / "card.fits", fits_template)
+    _assert_names(path, "FRAMERAT", "header card cannot be parsed")
+
+
 def test_the_good_file_and_its_edge_values_are_read(tmp_path, fits_template):
     seq = read_sequence(fits_template)
     assert seq.header() == HEADER
@@ -320,6 +333,8 @@ def bad_folder(tmp_path_factory, fits_template) -> tuple[Path, dict[str, str]]:
     expected["adc.npz"] = "invalid"
     _cube_file(folder / "blind.npz", np.full(SHAPE, 4095, np.uint16))
     expected["blind.npz"] = "rejected"
+    write_unparsable_card(folder / "card.fits", fits_template)
+    expected["card.fits"] = "invalid"
     (folder / "truncated.fits").write_bytes((SAMPLE / "two_stars.fits").read_bytes()[:30000])
     expected["truncated.fits"] = "invalid"
     for name in ("bright_single", "two_stars"):
