@@ -181,7 +181,8 @@ def _from_header(
     frames: np.ndarray, hdr: dict[str, Any], times: np.ndarray | None, path: Path
 ) -> Sequence:
     where = str(path)
-    validate_frames(frames, where)  # the cube first: the header checks use its frame count
+    # The cube's shape first: the header checks use its frame count (Sequence checks the rest).
+    check_cube_shape(getattr(frames, "shape", ()), where)
     fields = header_fields(hdr, frames.shape[0], where)
     if times is None:
         times = np.arange(frames.shape[0], dtype=float) / fields["frame_rate"]
@@ -308,6 +309,8 @@ def _read_fits(path: Path) -> Sequence:
             # The declared size, before the data is read or decompressed.
             declared = _declared_shape(image_hdu.header, where)
             check_cube_shape(declared, where)
+            # np.array, not np.asarray: handing out the HDU's own decoded array measured
+            # slower over repeated reads than this copy
             frames = np.array(image_hdu.data)
             hdr = dict(hdul[0].header)
             hdr.update({k: v for k, v in image_hdu.header.items() if k in HEADER_KEYS})
