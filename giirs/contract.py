@@ -21,6 +21,7 @@ from giirs import instrument
 
 __all__ = [
     "DATE_OBS_RANGE_UTC",
+    "FIELD_KEYS",
     "HEADER_KEYS",
     "LOS_DEC_RANGE_DEG",
     "LOS_RA_RANGE_DEG",
