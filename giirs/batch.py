@@ -2,15 +2,16 @@
 
 Each file is read, processed and written independently (``<out>/<seqid>.result.json``, and a
 recording when a policy asks for one), so a crash or a bad file costs only that file. A file
-that cannot be read writes nothing and is reported in the returned table with status
-``invalid`` and the reason. The table has one row per file and is also written as
-``<out>/results.csv``.
+that breaks the input contract (giirs.contract) writes nothing and is reported in the returned
+table with status ``invalid`` and the reason; one whose reader fails in an unforeseen way gets
+status ``error``. The table has one row per file and is also written as ``<out>/results.csv``.
+A run first checks its output folder (giirs.outputs.prepare_output_folder) and removes the
+temporaries that killed writers left in it.
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
-import dataclasses
 import os
 from collections.abc import Iterable
 from pathlib import Path
@@ -19,19 +20,20 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from giirs.outputs import atomic_write
+from giirs.outputs import atomic_write, prepare_output_folder, remove_stale_temporaries
 from giirs.pipeline import PipelineConfig, process
 from giirs.result import SequenceResult
-from giirs.sequence import Sequence, SequenceError, read_sequence
+from giirs.sequence import Sequence, SequenceError, is_sequence_file, read_sequence
 
-__all__ = ["SEQUENCE_SUFFIXES", "find_sequences", "process_file", "process_files",
-           "process_recorded"]
-
-SEQUENCE_SUFFIXES: tuple[str, ...] = (".fits", ".fits.fz", ".fit", ".fits.gz", ".npz")
+__all__ = ["find_sequences", "process_file", "process_files", "process_recorded"]
 
 
 def find_sequences(inputs: Iterable[str | os.PathLike[str]]) -> list[Path]:
     """Expand files and folders into a sorted list of sequence files (folders: not recursive).
+
+    In a folder, the files whose names end in one of ``giirs.sequence.SEQUENCE_SUFFIXES``
+    (hidden files, such as writers' temporaries, left out); a file named directly is taken
+    whatever its name.
 
     Raises
     ------
@@ -44,8 +46,7 @@ def find_sequences(inputs: Iterable[str | os.PathLike[str]]) -> list[Path]:
         if path.is_dir():
             found.extend(sorted(
                 p for p in path.iterdir()
-                if p.is_file() and not p.name.startswith(".")
-                and p.name.lower().endswith(SEQUENCE_SUFFIXES)
+                if p.is_file() and not p.name.startswith(".") and is_sequence_file(p)
             ))
         elif path.exists():
             found.append(path)
@@ -54,8 +55,9 @@ def find_sequences(inputs: Iterable[str | os.PathLike[str]]) -> list[Path]:
     return found
 
 
-def _row(path: Path, result: Any = None, error: str = "") -> dict[str, Any]:
-    row: dict[str, Any] = {"file": str(path), "sequence": None, "status": "invalid",
+def _row(path: Path, result: Any = None, error: str = "",
+         status: str = "invalid") -> dict[str, Any]:
+    row: dict[str, Any] = {"file": str(path), "sequence": None, "status": status,
                            "reason": error, "n_stars": 0, "target": None, "x0": np.nan,
                            "y0": np.nan, "t_ref": np.nan, "residual_rms": np.nan,
                            "flux": np.nan, "method": None, "elapsed_ms": np.nan}
@@ -95,6 +97,8 @@ def process_file(
         sequence = read_sequence(path)
     except SequenceError as exc:
         return _row(path, error=str(exc))
+    except Exception as exc:  # a reader's own failure must not end the batch either
+        return _row(path, error=f"{path}: {type(exc).__name__}: {exc}", status="error")
     if record != "off" and out_dir is not None:
         result = process_recorded(sequence, config, record, out_dir)
     else:
@@ -139,22 +143,8 @@ def process_recorded(sequence: Sequence, config: PipelineConfig | None, record: 
 
 def _work(args: tuple[str, str | None, dict[str, Any] | None, str]) -> dict[str, Any]:
     path, out_dir, config_dict, record = args
-    config = _config_from_dict(config_dict) if config_dict else None
+    config = PipelineConfig.from_dict(config_dict) if config_dict else None
     return process_file(path, out_dir, config, record)
-
-
-def _config_from_dict(d: dict[str, Any]) -> PipelineConfig:
-    from giirs.fit import PsfFitConfig
-    from giirs.trajectory import DetectionConfig
-
-    d = dict(d)
-    d["detection"] = DetectionConfig(**d["detection"])
-    d["psf"] = PsfFitConfig(**d["psf"])
-    if d.get("recognition") is not None:
-        from giirs.recognition import RecognitionConfig
-
-        d["recognition"] = RecognitionConfig(**d["recognition"])
-    return PipelineConfig(**d)
 
 
 def process_files(
@@ -173,7 +163,8 @@ def process_files(
     paths : iterable of path-like
         Sequence files.
     out_dir : path-like or None
-        Output folder (created); None writes nothing.
+        Output folder (created; temporaries of writers that are gone are removed from it);
+        None writes nothing.
     config : PipelineConfig, optional
     record : str
         Recording policy for every sequence.
@@ -181,14 +172,20 @@ def process_files(
         Processes to use; default one per core (1 runs in this process).
     progress : bool
         Show a progress bar (tqdm) on standard error.
+
+    Raises
+    ------
+    giirs.outputs.OutputFolderError
+        When ``out_dir`` is a file, cannot be created or is not writable (before any work).
     """
     from tqdm import tqdm
 
     paths = [Path(p) for p in paths]
     if out_dir is not None:
-        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        prepare_output_folder(out_dir)
+        remove_stale_temporaries(out_dir)
     workers = min(workers or os.cpu_count() or 1, max(len(paths), 1))
-    config_dict = dataclasses.asdict(config) if config is not None else None
+    config_dict = config.to_dict() if config is not None else None
     jobs = [(str(p), None if out_dir is None else str(out_dir), config_dict, record)
             for p in paths]
     bar = tqdm(total=len(jobs), unit="seq", disable=not progress or len(jobs) < 2)
