@@ -31,21 +31,16 @@ from collections.abc import Callable  # noqa: E402
 import numpy as np  # noqa: E402
 
 from giirs import instrument  # noqa: E402
+from giirs.detection import DetectionConfig, detect_lines, detect_stack  # noqa: E402
 from giirs.fit import PsfFitConfig, fit_track_psf  # noqa: E402
 from giirs.fusion import fuse  # noqa: E402
 from giirs.noise import exclusion_masks, remove_fixed_noise  # noqa: E402
+from giirs.noise_stats import estimate_pixel_noise  # noqa: E402
 from giirs.pipeline import PipelineConfig, measure_track, process, psf_seed  # noqa: E402
 from giirs.segment import segment, segmentation_thresholds  # noqa: E402
 from giirs.simulate import PixelStar, multi_star_scene  # noqa: E402
 from giirs.simulate.subsets import single_star_x0  # noqa: E402
-from giirs.trajectory import (  # noqa: E402
-    TRACK_MARGIN_PX,
-    DetectionConfig,
-    detect_lines,
-    detect_stack,
-    estimate_pixel_noise,
-    roi_for_track,
-)
+from giirs.tracks import roi_for_track  # noqa: E402
 
 #: Goals of the issue.
 GOAL_PIPELINE_MS = 10.0
@@ -106,7 +101,7 @@ def bench_scene(seq, repeat: int) -> dict[str, float]:
     velocity = float(instrument.drift_velocity(seq.los_dec))
     n_s = instrument.frame_threshold(seq.los_dec, instrument.SPOT_SIZE_PX, seq.frame_rate)
     length = instrument.trajectory_length(seq.los_dec, seq.n_frames, seq.frame_rate)
-    sigma = max(estimate_pixel_noise(frames), 1.0 / np.sqrt(12.0))
+    sigma = max(estimate_pixel_noise(frames), instrument.ROUNDING_SIGMA)
     masks = exclusion_masks(frames, n_s)
     denoised = remove_fixed_noise(frames, masks)
     thresholds = segmentation_thresholds(denoised)
@@ -129,8 +124,7 @@ def bench_scene(seq, repeat: int) -> dict[str, float]:
     # The PSF fit as the pipeline runs it: seeded by the line fit with the y phase corrected.
     psf_config = PsfFitConfig(exposure=1.0 / seq.frame_rate)
     seeds = [(psf_seed(m.lsf, psf_config), m.visible,
-              roi_for_track(*m.candidate.positions(times), frames.shape[1:],
-                            margin=TRACK_MARGIN_PX))
+              roi_for_track(*m.candidate.positions(times), frames.shape[1:]))
              for m in com_lsf() if m.lsf is not None]
 
     def psf():

@@ -112,8 +112,8 @@ def _work(args: tuple[str, str | None, dict[str, Any] | None, str]) -> dict[str,
 
 
 def _config_from_dict(d: dict[str, Any]) -> PipelineConfig:
+    from giirs.detection import DetectionConfig
     from giirs.fit import PsfFitConfig
-    from giirs.trajectory import DetectionConfig
 
     d = dict(d)
     d["detection"] = DetectionConfig(**d["detection"])

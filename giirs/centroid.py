@@ -11,11 +11,20 @@ import functools
 import numpy as np
 from scipy.special import ndtr
 
-__all__ = ["center_of_mass", "track_com", "com_phase_bias", "correct_com_phase"]
+from giirs.geometry import pixel_index
+
+__all__ = ["PHI_HALF_PX", "SEARCH_PX", "center_of_mass", "track_com", "com_phase_bias",
+           "correct_com_phase"]
+
+#: Half-size of the paper's 3 x 3 star region Phi_i (Eq. 12), pixels.
+PHI_HALF_PX = 1
+#: Phi_i is centred on the brightest pixel within this many pixels of the predicted one, so
+#: that a prediction off by a fraction of a pixel does not cut the spot.
+SEARCH_PX = 1
 
 
 def center_of_mass(
-    frame: np.ndarray, x: float, y: float, *, half: int = 1, search: int = 1
+    frame: np.ndarray, x: float, y: float, *, half: int = PHI_HALF_PX, search: int = SEARCH_PX
 ) -> tuple[float, float, float]:
     """Centre of mass of the (2 half + 1)^2 region around the brightest pixel near (x, y) (Eq. 12).
 
@@ -29,7 +38,7 @@ def center_of_mass(
         Half-size of the region Phi_i; 1 gives the paper's 3 x 3.
     search : int
         The region is centred on the brightest pixel within +-``search`` pixels of
-        ``round(x), round(y)``, so that a prediction off by a fraction of a pixel does not cut
+        the pixel of (x, y), so that a prediction off by a fraction of a pixel does not cut
         the spot.
 
     Returns
@@ -39,7 +48,7 @@ def center_of_mass(
         and the summed counts in the region.
     """
     n_x, n_y = frame.shape
-    i, j = int(np.floor(x + 0.5)), int(np.floor(y + 0.5))
+    i, j = pixel_index(x), pixel_index(y)
     a0, a1 = max(i - search, 0), min(i + search + 1, n_x)
     b0, b1 = max(j - search, 0), min(j + search + 1, n_y)
     if a0 >= a1 or b0 >= b1:
@@ -59,7 +68,8 @@ def center_of_mass(
 
 
 def track_com(
-    frames: np.ndarray, x_pred: np.ndarray, y_pred: np.ndarray, *, half: int = 1, search: int = 1
+    frames: np.ndarray, x_pred: np.ndarray, y_pred: np.ndarray, *, half: int = PHI_HALF_PX,
+    search: int = SEARCH_PX,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Eq. 12 in every frame at the predicted track positions (vectorised :func:`center_of_mass`).
 
@@ -84,9 +94,10 @@ def track_com(
     y_pred = np.asarray(y_pred, dtype=float)
     known = np.isfinite(x_pred) & np.isfinite(y_pred)
     # np.where, np.minimum/maximum rather than nan_to_num and clip: their Python-level checks
-    # cost more than the arithmetic on 24 values
-    i = np.floor(np.where(known, x_pred, -10 * pad) + 0.5).astype(int)
-    j = np.floor(np.where(known, y_pred, -10 * pad) + 0.5).astype(int)
+    # cost more than the arithmetic on 24 values. Frames without a prediction take pixel 0
+    # and are masked out by ``known``.
+    i = pixel_index(np.where(known, x_pred, 0.0))
+    j = pixel_index(np.where(known, y_pred, 0.0))
     inside = known & (i >= -search) & (i < n_x + search) & (j >= -search) & (j < n_y + search)
     i = np.minimum(np.maximum(i, -search), n_x - 1 + search) + pad
     j = np.minimum(np.maximum(j, -search), n_y - 1 + search) + pad
@@ -112,7 +123,7 @@ def track_com(
 
 
 @functools.lru_cache(maxsize=16)
-def com_phase_bias(sigma: float, half: int = 1, samples: int = 2001
+def com_phase_bias(sigma: float, half: int = PHI_HALF_PX, samples: int = 2001
                    ) -> tuple[np.ndarray, np.ndarray]:
     """The centre of mass of a pixel-integrated Gaussian against its true sub-pixel phase.
 
@@ -143,7 +154,8 @@ def com_phase_bias(sigma: float, half: int = 1, samples: int = 2001
     return phase, measured
 
 
-def correct_com_phase(position: np.ndarray | float, sigma: float, half: int = 1) -> np.ndarray:
+def correct_com_phase(position: np.ndarray | float, sigma: float, half: int = PHI_HALF_PX
+                      ) -> np.ndarray:
     """Undo the pixel-phase error of noise-free centres of mass (inverse of :func:`com_phase_bias`).
 
     Exact for a noise-free, unsmeared pixel-integrated Gaussian; with noise, the clipped noise of
@@ -167,6 +179,6 @@ def correct_com_phase(position: np.ndarray | float, sigma: float, half: int = 1)
         Corrected positions, pixels.
     """
     position = np.asarray(position, dtype=float)
-    base = np.floor(position + 0.5)
+    base = pixel_index(position)
     phase, measured = com_phase_bias(float(sigma), int(half))
     return base + np.interp(position - base, measured, phase)

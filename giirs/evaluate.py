@@ -25,7 +25,9 @@ from scipy.optimize import linear_sum_assignment
 from scipy.special import ellipe
 
 from giirs import instrument
+from giirs.geometry import pixel_edges, pixel_index
 from giirs.psf import profile_and_derivative
+from giirs.result import track_positions
 
 __all__ = [
     "DetectionCounts",
@@ -214,21 +216,19 @@ def trajectory_crlb(
     t_ref = float(np.mean(times)) if t_ref is None else float(t_ref)
     tt = times - t_ref
     energy = np.broadcast_to(np.asarray(energy, dtype=float), times.shape)
-    var = noise_sigma**2 + (1.0 / 12.0 if quantized else 0.0)
+    var = noise_sigma**2 + (instrument.ROUNDING_VARIANCE if quantized else 0.0)
     if var <= 0:
         zero = np.zeros(times.shape)
         return zero, zero, np.zeros((4, 4))
-    xc = (x0 + vx * tt)[:, None]
-    yc = (y0 + vy * tt)[:, None]
+    xc, yc = track_positions(x0, vx, y0, vy, t_ref, times)
+    xc, yc = xc[:, None], yc[:, None]
     # One pixel grid for all frames, so that the fixed noise of each pixel is one parameter.
-    rows = np.arange(int(np.floor(xc.min() + 0.5)) - half_width,
-                     int(np.floor(xc.max() + 0.5)) + half_width + 1)
-    cols = np.arange(int(np.floor(yc.min() + 0.5)) - half_width,
-                     int(np.floor(yc.max() + 0.5)) + half_width + 1)
-    px, dpx = profile_and_derivative(xc, vx * exposure, np.append(rows - 0.5, rows[-1] + 0.5)[None],
-                                     sigma_psf)
-    py, dpy = profile_and_derivative(yc, 0.0, np.append(cols - 0.5, cols[-1] + 0.5)[None],
-                                     sigma_psf)
+    r0 = pixel_index(float(xc.min())) - half_width
+    c0 = pixel_index(float(yc.min())) - half_width
+    n_rows = pixel_index(float(xc.max())) + half_width + 1 - r0
+    n_cols = pixel_index(float(yc.max())) + half_width + 1 - c0
+    px, dpx = profile_and_derivative(xc, vx * exposure, pixel_edges(r0, n_rows)[None], sigma_psf)
+    py, dpy = profile_and_derivative(yc, 0.0, pixel_edges(c0, n_cols)[None], sigma_psf)
     e = energy[:, None, None]
     dmu_dx = (e * dpx[:, :, None] * py[:, None, :]).reshape(n, -1)
     dmu_dy = (e * px[:, :, None] * dpy[:, None, :]).reshape(n, -1)

@@ -19,14 +19,42 @@ from scipy.linalg.lapack import dposv
 from scipy.optimize import least_squares
 
 from giirs import instrument
+from giirs.geometry import pixel_edges, pixel_index
+from giirs.noise_stats import region_level_varies
 from giirs.psf import profile_and_derivative
-from giirs.robust import MAD_TO_SIGMA, mad_sigma, median, row_medians
+from giirs.result import TrajectoryFit, track_positions
+from giirs.robust import MAD_TO_SIGMA, median
 
-__all__ = ["LineFit", "fit_track_lsf", "PsfFitConfig", "PsfTrackFit", "fit_track_psf"]
+__all__ = ["LineFit", "fit_track_lsf", "PsfFitConfig", "PsfTrackFit", "fit_track_psf",
+           "FIT_ROW_MARGIN_PX", "MIN_LINE_FRAMES"]
+
+#: Fewest frames a line fit (Eq. 13-14) is made from: two points always lie on a line.
+MIN_LINE_FRAMES = 3
+#: The PSF fit's rows reach this many pixels further along x than ``half_width``: the spot is
+#: smeared along x by the drift during the exposure.
+FIT_ROW_MARGIN_PX = 1
+#: Smallest per-pixel noise the PSF fit scales its residuals by, counts.
+MIN_NOISE_SIGMA = 1e-6
+#: A frame is dropped only if its reduced chi-square is also this many times the median
+#: frame's (``PsfFitConfig.outlier_chi2``): a model that is a little off everywhere drops none.
+OUTLIER_OVER_MEDIAN = 4.0
+#: Frames that must be left after dropping the outliers, else none is dropped.
+MIN_FIT_FRAMES = 6
+#: Parameter steps below this (pixels, pixels per second) end the Gauss-Newton iterations
+#: whatever the standard errors.
+MIN_STEP = 1e-6
+#: Times a Gauss-Newton step is halved before the direction is given up.
+MAX_HALVINGS = 6
+#: Relative rise of the sum of squares a step may cause and still count as descent (rounding).
+SS_RISE_TOLERANCE = 1e-12
+#: Relative condition number below which the Gram matrix's singular values are dropped.
+GRAM_RCOND = 1e-10
+#: Tolerances of the Levenberg-Marquardt fallback on the cost and on the parameters.
+LM_FTOL, LM_XTOL = 1e-6, 1e-7
 
 
 @dataclasses.dataclass(frozen=True)
-class LineFit:
+class LineFit(TrajectoryFit):
     """x(t) = x0 + vx (t - t_ref), y(t) = y0 + vy (t - t_ref) fitted to per-frame positions.
 
     Attributes
@@ -41,20 +69,10 @@ class LineFit:
         Root-mean-square of the 2-D residual over the inliers, pixels.
     """
 
-    x0: float
-    vx: float
-    y0: float
-    vy: float
-    t_ref: float
     inliers: np.ndarray
     residual_x: np.ndarray
     residual_y: np.ndarray
     rms: float
-
-    def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Fitted positions at times ``t`` (Eq. 13)."""
-        t = np.asarray(t, dtype=float)
-        return self.x0 + self.vx * (t - self.t_ref), self.y0 + self.vy * (t - self.t_ref)
 
 
 def _line_lstsq(t: np.ndarray, v: np.ndarray) -> tuple[float, float]:
@@ -92,6 +110,12 @@ def fit_track_lsf(
         Per-frame positions (Eq. 12), pixels; NaN where a frame gave none.
     t_ref : float, optional
         Reference time of the fit; default the mean frame time.
+    clip_sigma : float
+        Rejection threshold, robust standard deviations of the residuals.
+    min_clip_px : float
+        Smallest rejection threshold, pixels (noise-free centres have a tiny MAD).
+    max_iter : int
+        Most fits made (the first on every measured frame).
 
     Returns
     -------
@@ -107,18 +131,19 @@ def fit_track_lsf(
     y = np.asarray(y, dtype=float)
     t_ref = float(np.mean(t)) if t_ref is None else float(t_ref)
     inliers = np.isfinite(x) & np.isfinite(y)
-    if inliers.sum() < 3:
-        raise ValueError(f"line fit needs at least 3 measured frames, got {int(inliers.sum())}")
+    if inliers.sum() < MIN_LINE_FRAMES:
+        raise ValueError(f"line fit needs at least {MIN_LINE_FRAMES} measured frames, got "
+                         f"{int(inliers.sum())}")
     tt = t - t_ref
+    measured = inliers.copy()
     for _ in range(max_iter):
         bx, ax = _line_lstsq(tt[inliers], x[inliers])
         by, ay = _line_lstsq(tt[inliers], y[inliers])
         rx, ry = x - (bx + ax * tt), y - (by + ay * tt)
         sx = max(MAD_TO_SIGMA * median(np.abs(rx[inliers])), min_clip_px / clip_sigma)
         sy = max(MAD_TO_SIGMA * median(np.abs(ry[inliers])), min_clip_px / clip_sigma)
-        keep = np.isfinite(x) & np.isfinite(y)
-        keep &= (np.abs(rx) <= clip_sigma * sx) & (np.abs(ry) <= clip_sigma * sy)
-        if keep.sum() < 3 or np.array_equal(keep, inliers):
+        keep = measured & (np.abs(rx) <= clip_sigma * sx) & (np.abs(ry) <= clip_sigma * sy)
+        if keep.sum() < MIN_LINE_FRAMES or np.array_equal(keep, inliers):
             break
         inliers = keep
     rms = float(np.sqrt(np.mean(rx[inliers] ** 2 + ry[inliers] ** 2)))
@@ -150,7 +175,7 @@ class PsfFitConfig:
         Cap on model evaluations of the optimiser.
     step_tolerance : float
         The Gauss-Newton iterations stop once every parameter's step is below this fraction
-        of its standard error (or below 1e-6 px, 1e-6 px/s): what is left of the error is then
+        of its standard error (or below ``MIN_STEP``): what is left of the error is then
         a few per cent of that fraction, nothing against the noise.
     """
 
@@ -164,7 +189,7 @@ class PsfFitConfig:
 
 
 @dataclasses.dataclass(frozen=True)
-class PsfTrackFit:
+class PsfTrackFit(TrajectoryFit):
     """Result of :func:`fit_track_psf`.
 
     Attributes
@@ -184,11 +209,6 @@ class PsfTrackFit:
     nfev : int
     """
 
-    x0: float
-    vx: float
-    y0: float
-    vy: float
-    t_ref: float
     covariance: np.ndarray
     amplitudes: np.ndarray
     backgrounds: np.ndarray
@@ -196,10 +216,6 @@ class PsfTrackFit:
     chi2_frames: np.ndarray
     success: bool
     nfev: int
-
-    def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        t = np.asarray(t, dtype=float)
-        return self.x0 + self.vx * (t - self.t_ref), self.y0 + self.vy * (t - self.t_ref)
 
     @property
     def flux(self) -> float:
@@ -267,9 +283,10 @@ def fit_track_psf(
     n = cube.shape[0]
     x_init, y_init = init.at(times)
     hw = config.half_width
-    r0 = max(int(np.floor(np.min(x_init) + 0.5)) - hw - 1, origin[0])
-    r1 = min(int(np.floor(np.max(x_init) + 0.5)) + hw + 2, origin[0] + cube.shape[1])
-    yc = int(np.floor(float(np.mean(y_init)) + 0.5))
+    reach_x = hw + FIT_ROW_MARGIN_PX
+    r0 = max(pixel_index(float(np.min(x_init))) - reach_x, origin[0])
+    r1 = min(pixel_index(float(np.max(x_init))) + reach_x + 1, origin[0] + cube.shape[1])
+    yc = pixel_index(float(np.mean(y_init)))
     c0 = max(yc - hw, origin[1])
     c1 = min(yc + hw + 1, origin[1] + cube.shape[2])
     if y_limits is not None:
@@ -285,24 +302,24 @@ def fit_track_psf(
     if saturation is not None:
         pixels &= ~(region >= saturation).any(axis=0)
     region = region.astype(float)
-    noise_sigma = max(float(noise_sigma), 1e-6)
+    noise_sigma = max(float(noise_sigma), MIN_NOISE_SIGMA)
     if config.exposure is None:
         config = dataclasses.replace(config, exposure=1.0 / instrument.FRAME_RATE_HZ)
     if config.fit_background == "auto":
         config = dataclasses.replace(
-            config, fit_background=_background_varies(region, pixels, use, noise_sigma))
+            config, fit_background=region_level_varies(region, pixels, use, noise_sigma))
     model = _TrackModel(region, pixels, r0, c0, times - init.t_ref, config, noise_sigma)
     p = np.array([init.x0, init.vx, init.y0, init.vy], dtype=float)
     nfev, success = 0, False
-    for attempt in range(2):
+    for attempt in range(2):  # the fit, and once more without its outlier frames
         model.select(use)
         p, p_eval, jac, n_eval, success = _gauss_newton(model, p, config)
         nfev += n_eval
         # Drop frames the model cannot explain (impulse hit, crossing neighbour) and refit once.
         chi2 = model.frame_chi2(p_eval)
         med = median(chi2[use]) if use.any() else np.inf
-        bad = use & (chi2 > config.outlier_chi2) & (chi2 > 4.0 * med)
-        if attempt or not bad.any() or (use & ~bad).sum() < 6:
+        bad = use & (chi2 > config.outlier_chi2) & (chi2 > OUTLIER_OVER_MEDIAN * med)
+        if attempt or not bad.any() or (use & ~bad).sum() < MIN_FIT_FRAMES:
             break
         use = use & ~bad
     r, _, _, _, _, u = model._residual_matrix(p_eval)
@@ -330,20 +347,7 @@ def _solve(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     _, solution, info = dposv(gram, rhs)
     if info == 0:
         return solution
-    return np.linalg.lstsq(gram, rhs, rcond=1e-10)[0]
-
-
-def _background_varies(region: np.ndarray, pixels: np.ndarray, frames: np.ndarray,
-                       noise_sigma: float) -> bool:
-    """True when the per-frame median level of the region changes beyond 4 times its noise.
-
-    The median over the region's pixels ignores the few star pixels; its noise is about
-    1.25 sigma / sqrt(K).
-    """
-    values = region.reshape(region.shape[0], -1)[frames]
-    levels = row_medians(values if pixels.all() else values[:, pixels.ravel()])
-    spread = mad_sigma(levels)
-    return bool(spread > 4.0 * 1.25 * noise_sigma / np.sqrt(max(int(pixels.sum()), 1)))
+    return np.linalg.lstsq(gram, rhs, rcond=GRAM_RCOND)[0]
 
 
 class _TrackModel:
@@ -363,8 +367,8 @@ class _TrackModel:
         self.k_used = int(pixels.sum())
         raw = region.reshape(n, -1)
         self.raw = raw if self.weight is None else raw * self.weight
-        self.bounds_r = np.arange(r0, r0 + n_r + 1) - 0.5
-        self.bounds_c = np.arange(c0, c0 + n_c + 1) - 0.5
+        self.bounds_r = pixel_edges(r0, n_r)
+        self.bounds_c = pixel_edges(c0, n_c)
         self.tt_all, self.config, self.noise = tt, config, noise
         self.background = bool(config.fit_background)
         self._cache: tuple | None = None
@@ -380,8 +384,8 @@ class _TrackModel:
         """Model P (n, K) of the selected frames and its derivatives along x and y."""
         x0, vx, y0, vy = p
         sig = self.config.sigma_psf
-        xc = (x0 + vx * self.tt)[:, None]
-        yc = (y0 + vy * self.tt)[:, None]
+        xc, yc = track_positions(x0, vx, y0, vy, 0.0, self.tt)  # tt: times from t_ref
+        xc, yc = xc[:, None], yc[:, None]
         px, dpx = profile_and_derivative(xc, vx * self.config.exposure, self.bounds_r, sig)
         py, dpy = profile_and_derivative(yc, 0.0, self.bounds_c, sig)
         n = px.shape[0]
@@ -518,19 +522,20 @@ def _gauss_newton(model: _TrackModel, p: np.ndarray, config: PsfFitConfig
             break
         step = -(inverse @ (jac.T @ r))
         std = np.sqrt(np.abs(np.diag(inverse)))
-        if np.all(np.abs(step) <= np.maximum(config.step_tolerance * std, 1e-6)):
+        if np.all(np.abs(step) <= np.maximum(config.step_tolerance * std, MIN_STEP)):
             return p + step, p, jac, nfev, True
-        for _ in range(6):
+        for _ in range(MAX_HALVINGS):
             trial = p + step
             r_new = model.residuals(trial)
             nfev += 1
             ss_new = float(r_new @ r_new)
-            if ss_new <= ss * (1.0 + 1e-12):
+            if ss_new <= ss * (1.0 + SS_RISE_TOLERANCE):
                 break
             step *= 0.5
         else:
             break  # no descent along the Gauss-Newton direction
         p, r, ss = trial, r_new, ss_new
     res = least_squares(model.residuals, p, jac=model.jacobian, method="lm",
-                        max_nfev=config.max_nfev, ftol=1e-6, xtol=1e-7, x_scale=_PARAM_SCALE)
+                        max_nfev=config.max_nfev, ftol=LM_FTOL, xtol=LM_XTOL,
+                        x_scale=_PARAM_SCALE)
     return res.x, res.x, res.jac, nfev + int(res.nfev), bool(res.success)

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from giirs.geometry import pixel_index
+
 __all__ = ["fuse", "frame_shifts", "comoving_stack"]
 
 
@@ -20,8 +22,9 @@ def fuse(segmented: np.ndarray) -> np.ndarray:
 
 def frame_shifts(times: np.ndarray, velocity: float, t_ref: float) -> np.ndarray:
     """Integer x shift of each frame that brings a star drifting at ``velocity`` px/s back to
-    its position at ``t_ref``: round(velocity * (t_i - t_ref))."""
-    return np.rint(velocity * (np.asarray(times, dtype=float) - t_ref)).astype(int)
+    its position at ``t_ref``: the drift velocity * (t_i - t_ref) rounded as a position is
+    (:func:`giirs.geometry.pixel_index`)."""
+    return pixel_index(velocity * (np.asarray(times, dtype=float) - t_ref))
 
 
 def comoving_stack(

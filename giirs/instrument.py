@@ -42,6 +42,10 @@ POGSON_BASE: float = 2.51
 #: Detector ADC depth (counts saturate at 2**bits - 1).
 ADC_BITS: int = 12
 SATURATION_COUNTS: int = 2**ADC_BITS - 1
+#: Variance of the ADC's rounding to whole counts (uniform over one count), counts^2.
+ROUNDING_VARIANCE: float = 1.0 / 12.0
+#: Its standard deviation, 1 / sqrt(12) counts: the noise even a noiseless integer frame has.
+ROUNDING_SIGMA: float = 1.0 / math.sqrt(12.0)
 #: FY-4A sub-satellite longitude, degrees east.
 FY4A_LONGITUDE_DEG: float = 104.7
 #: Radius of the geostationary orbit, metres.

@@ -30,25 +30,30 @@ from typing import Any
 import numpy as np
 
 from giirs import instrument
-from giirs.centroid import correct_com_phase, track_com
-from giirs.fit import LineFit, PsfFitConfig, fit_track_lsf, fit_track_psf
+from giirs.centroid import PHI_HALF_PX, correct_com_phase, track_com
+from giirs.detection import DetectionConfig, detect_lines, detect_stack
+from giirs.fit import (
+    FIT_ROW_MARGIN_PX,
+    LineFit,
+    PsfFitConfig,
+    fit_track_lsf,
+    fit_track_psf,
+)
 from giirs.fusion import fuse
+from giirs.geometry import on_detector, pixel_index
 from giirs.noise import exclusion_masks, global_mask, remove_fixed_noise
+from giirs.noise_stats import estimate_pixel_noise
 from giirs.recorder import NullRecorder, Recorder
-from giirs.result import FramePosition, SequenceResult, StarResult, TrajectoryFit
+from giirs.result import FramePosition, SequenceResult, StarResult
 from giirs.segment import segment, segmentation_thresholds
 from giirs.sequence import Sequence
-from giirs.trajectory import (
-    TRACK_MARGIN_PX,
-    DetectionConfig,
-    TrackCandidate,
-    detect_lines,
-    detect_stack,
-    estimate_pixel_noise,
-    roi_for_track,
-)
+from giirs.tracks import TrackCandidate, roi_for_track
 
 __all__ = ["PipelineConfig", "process", "StarMeasurement", "measure_track", "psf_seed"]
+
+#: The PSF fit stands only if it lands closer than this to its seed along x and y, pixels: the
+#: seed is within a fraction of a pixel, so a larger move is a fit gone to another spot.
+PSF_MAX_SHIFT_PX = 3.0
 
 DETECTORS = ("stack", "line")
 REFINEMENTS = ("psf", "lsf")
@@ -164,7 +169,7 @@ def measure_track(
     """
     shape = frames.shape[1:]
     x_pred, y_pred = candidate.positions(times)
-    roi = roi_for_track(x_pred, y_pred, shape, margin=TRACK_MARGIN_PX)
+    roi = roi_for_track(x_pred, y_pred, shape)
     # The detector's own region, centres and line fit stand in only where the measurement
     # would compute exactly those: no full-frame cubes given, the same Eq. 4 region.
     evidence = candidate.evidence
@@ -172,7 +177,7 @@ def measure_track(
                                  or segmented is not None or config.noise_mask != "eq4"
                                  or evidence.roi != roi):
         evidence = None
-    visible = (x_pred >= -0.5) & (x_pred < shape[0] - 0.5)
+    visible = on_detector(x_pred, y_pred, shape)
     if evidence is not None:
         xc, yc, flux = evidence.com
     else:
@@ -191,11 +196,12 @@ def measure_track(
         # Paper: a frame detects the star where its segmented image has signal in Phi_i.
         seg = roi.cut(segmented)
         detected = np.zeros(len(times), bool)
-        for k in np.nonzero(visible)[0]:
-            a = int(np.floor(xc[k] + 0.5)) - roi.r0 if np.isfinite(xc[k]) else -10
-            b = int(np.floor(yc[k] + 0.5)) - roi.c0 if np.isfinite(yc[k]) else -10
+        h = PHI_HALF_PX
+        for k in np.flatnonzero(visible & np.isfinite(xc) & np.isfinite(yc)).tolist():
+            a, b = pixel_index(float(xc[k])) - roi.r0, pixel_index(float(yc[k])) - roi.c0
             if 0 <= a < seg.shape[1] and 0 <= b < seg.shape[2]:
-                detected[k] = bool(seg[k, max(a - 1, 0) : a + 2, max(b - 1, 0) : b + 2].any())
+                detected[k] = bool(seg[k, max(a - h, 0) : a + h + 1, max(b - h, 0) : b + h + 1]
+                                   .any())
         xc[~detected] = np.nan
         yc[~detected] = np.nan
     else:
@@ -211,9 +217,9 @@ def measure_track(
     psf = None
     method = "lsf"
     if lsf is None:
-        seed = LineFit(candidate.x_ref, candidate.velocity, candidate.y_ref, 0.0,
-                       candidate.t_ref, np.zeros(len(times), bool), np.full(len(times), np.nan),
-                       np.full(len(times), np.nan), float("nan"))
+        track, n = candidate.trajectory(), len(times)
+        seed = LineFit(track.x0, track.vx, track.y0, track.vy, track.t_ref, np.zeros(n, bool),
+                       np.full(n, np.nan), np.full(n, np.nan), float("nan"))
     else:
         seed = psf_seed(lsf, config.psf)
     if config.refine == "psf":
@@ -230,16 +236,12 @@ def measure_track(
             psf = None  # the line fit stands
         converged = psf is not None and psf.success and bool(
             np.all(np.isfinite([psf.x0, psf.vx, psf.y0, psf.vy])))
-        if converged and abs(psf.x0 - seed.x0) < 3 and abs(psf.y0 - seed.y0) < 3:
+        if (converged and abs(psf.x0 - seed.x0) < PSF_MAX_SHIFT_PX
+                and abs(psf.y0 - seed.y0) < PSF_MAX_SHIFT_PX):
             method = "psf"
         else:
             psf = None
-    if method == "psf":
-        x, y = psf.at(times)
-    elif lsf is not None:
-        x, y = lsf.at(times)
-    else:
-        x, y = seed.at(times)
+    x, y = (psf if method == "psf" else lsf if lsf is not None else seed).at(times)
     return StarMeasurement(candidate, xc, yc, flux, lsf, psf, x, y, method, visible, detected)
 
 
@@ -255,14 +257,9 @@ def psf_seed(line: LineFit, config: PsfFitConfig) -> LineFit:
 
 def _star_result(m: StarMeasurement, times: np.ndarray) -> StarResult:
     if m.method == "psf":
-        fit = TrajectoryFit(m.psf.x0, m.psf.vx, m.psf.y0, m.psf.vy, m.psf.t_ref)
-        flux = m.psf.flux
-    elif m.lsf is not None:
-        fit = TrajectoryFit(m.lsf.x0, m.lsf.vx, m.lsf.y0, m.lsf.vy, m.lsf.t_ref)
-        flux = float(np.nanmedian(m.com_flux))
+        fit, flux = m.psf.trajectory(), m.psf.flux
     else:
-        c = m.candidate
-        fit = TrajectoryFit(c.x_ref, c.velocity, c.y_ref, 0.0, c.t_ref)
+        fit = (m.lsf if m.lsf is not None else m.candidate).trajectory()
         flux = float(np.nanmedian(m.com_flux))
     rx, ry = m.x_com - m.x, m.y_com - m.y
     ok = np.isfinite(rx) & np.isfinite(ry)
@@ -412,7 +409,7 @@ def _run(sequence: Sequence, config: PipelineConfig, recorder: Recorder) -> Sequ
     length = instrument.trajectory_length(sequence.los_dec, sequence.n_frames,
                                           sequence.frame_rate)
     # Rounding alone leaves 1/sqrt(12) count of noise: the floor keeps noiseless data usable.
-    sigma = max(estimate_pixel_noise(frames), 1.0 / np.sqrt(12.0))
+    sigma = max(estimate_pixel_noise(frames), instrument.ROUNDING_SIGMA)
     if rec:
         recorder.stage("raw", frames=frames, times=times)
         recorder.log(f"V_x = {velocity:.4f} px/s (Eq. 2), N^s = {n_s} (Eq. 3), l = {length:.2f} px "
@@ -465,7 +462,7 @@ def _run(sequence: Sequence, config: PipelineConfig, recorder: Recorder) -> Sequ
     if config.psf.exposure is None:  # the exposure fills the frame period of this sequence
         config = dataclasses.replace(
             config, psf=dataclasses.replace(config.psf, exposure=1.0 / sequence.frame_rate))
-    reach = config.psf.half_width + 1.0
+    reach = config.psf.half_width + FIT_ROW_MARGIN_PX  # how far the fit reaches past a track
     for cand in accepted:
         # tracks whose fitted columns would overlap (same rows, within a region width in y)
         neighbours = tuple(o.y_ref for o in accepted if o is not cand

@@ -21,6 +21,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import ndtr
 
+from giirs.geometry import pixel_edges, pixel_index
+
 __all__ = [
     "pixel_fractions",
     "smeared_pixel_fractions",
@@ -30,6 +32,9 @@ __all__ = [
 ]
 
 _INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
+#: A spot that moves less than this during the exposure is taken as still, pixels: the closed
+#: form of the smeared fraction divides by the motion.
+STILL_PX = 1e-6
 
 
 def pixel_fractions(centers: np.ndarray, edges_lo: np.ndarray, sigma: float) -> np.ndarray:
@@ -63,13 +68,14 @@ def smeared_pixel_fractions(
 ) -> np.ndarray:
     """Time-averaged pixel fractions of a Gaussian moving uniformly from ``start`` to ``stop``.
 
-    Falls back to :func:`pixel_fractions` at the mid-point where the motion is below 1e-6 px.
+    Falls back to :func:`pixel_fractions` at the mid-point where the motion is below
+    ``STILL_PX``.
     Shapes as in :func:`pixel_fractions` (``start`` and ``stop`` of shape (..., 1)).
     """
     start = np.asarray(start, dtype=float)
     stop = np.asarray(stop, dtype=float)
     length = stop - start
-    moving = np.abs(length) > 1e-6
+    moving = np.abs(length) > STILL_PX
     safe = np.where(moving, length, 1.0)
     hi = edges_lo + 1.0
     smeared = (sigma / safe) * (
@@ -110,7 +116,7 @@ def profile_and_derivative(
     fractions, derivative : ndarray, shape (n, k)
     """
     smear = abs(smear) if isinstance(smear, float) else float(np.max(np.abs(smear)))
-    if smear <= 1e-6:
+    if smear <= STILL_PX:
         z = (boundaries - center) / sigma
         cdf = ndtr(z)
         pdf = _INV_SQRT_2PI * np.exp(-0.5 * z * z)
@@ -145,7 +151,8 @@ def spot_profiles(
     smear_x : float
         Distance the spot moves along x during the exposure, pixels (0 = instantaneous).
     half_width : int
-        The profiles cover pixels round(x) - half_width - ceil(|smear|) ... and likewise in y.
+        The profiles cover the pixel of x +- (half_width + ceil(|smear| / 2)), and the pixel
+        of y +- half_width.
 
     Returns
     -------
@@ -155,10 +162,10 @@ def spot_profiles(
         Energy fractions per pixel along x and y (their outer product is the stamp).
     """
     extra = int(np.ceil(abs(smear_x) / 2.0))
-    i0 = int(np.floor(x + 0.5)) - half_width - extra
-    j0 = int(np.floor(y + 0.5)) - half_width
-    ex = np.arange(i0, i0 + 2 * (half_width + extra) + 1) - 0.5
-    ey = np.arange(j0, j0 + 2 * half_width + 1) - 0.5
+    i0 = pixel_index(x) - half_width - extra
+    j0 = pixel_index(y) - half_width
+    ex = pixel_edges(i0, 2 * (half_width + extra) + 1)[:-1]
+    ey = pixel_edges(j0, 2 * half_width + 1)[:-1]
     if smear_x:
         px = smeared_pixel_fractions(
             np.array([x - smear_x / 2.0]), np.array([x + smear_x / 2.0]), ex, sigma

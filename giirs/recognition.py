@@ -39,6 +39,7 @@ from giirs import instrument, projection
 from giirs.catalog.apparent import apparent_radec
 from giirs.catalog.loaders import GuideCatalog, default_catalog
 from giirs.catalog.partition import ConeSearch
+from giirs.geometry import on_detector
 
 __all__ = [
     "RecognitionConfig",
@@ -315,11 +316,7 @@ def predict_field(
     sub = catalog.subset(rows)
     ra, dec = apparent_radec(sub, date_obs, sat_lon)
     x, y = projection.radec_to_pixel(ra, dec, float(ra_t), dec_t)
-    inside = (
-        np.isfinite(x)
-        & (x >= -0.5 - margin_px) & (x <= instrument.N_X - 0.5 + margin_px)
-        & (y >= -0.5 - margin_px) & (y <= instrument.N_Y - 0.5 + margin_px)
-    )
+    inside = on_detector(x, y, margin=-margin_px)
     mag = sub.magnitude(band)
     order = np.flatnonzero(inside)[np.argsort(mag[inside], kind="stable")]
     return FieldPrediction(rows=rows[order], hip=sub.hip[order], magnitude=mag[order],

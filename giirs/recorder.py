@@ -19,7 +19,7 @@ The contract (stage names and payload keys; arrays are numpy, positions are pixe
     - ``"segment"``: ``thresholds`` (C,) float (Eq. 7), ``segmented`` (C, 256, 330) float32
       (Eq. 6)
     - ``"fusion"``: ``fused`` (256, 330) float32 (Eq. 8)
-    - ``"detect"``: ``candidates`` list of :class:`giirs.trajectory.TrackCandidate` (every line
+    - ``"detect"``: ``candidates`` list of :class:`giirs.tracks.TrackCandidate` (every line
       scored, accepted or rejected with its reason), ``expected_length`` float (Eq. 9),
       ``expected_velocity`` float (px/s, Eq. 2)
     - ``"centroid"``: ``star`` int (index into the result's stars), ``t`` (C,), ``x_com``,

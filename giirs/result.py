@@ -13,9 +13,12 @@ import os
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from giirs.outputs import safe_name, write_text
 
-__all__ = ["STATUSES", "TrajectoryFit", "FramePosition", "StarResult", "SequenceResult"]
+__all__ = ["STATUSES", "track_positions", "TrajectoryFit", "FramePosition", "StarResult",
+           "SequenceResult"]
 
 #: Allowed values of ``status``.
 STATUSES: tuple[str, ...] = ("ok", "no_star", "not_recognised", "rejected", "error")
@@ -40,9 +43,37 @@ def _clean(value: Any) -> Any:
     return value
 
 
+def track_positions(
+    x0: float, vx: float, y0: float, vy: float, t_ref: float, t: Any
+) -> tuple[Any, Any]:
+    """Positions on a straight track: x(t) = x0 + vx (t - t_ref), y(t) = y0 + vy (t - t_ref).
+
+    The one evaluation of the trajectory of DESIGN.md section 3 (Eq. 13-14 and the PSF fit's
+    track): :meth:`TrajectoryFit.at`, the fits that extend it and the detectors' predicted
+    tracks all go through it.
+
+    Parameters
+    ----------
+    x0, vx, y0, vy, t_ref : float
+        Position at ``t_ref`` (pixels), velocity (pixels per second), reference time (seconds).
+    t : float or array_like
+        Times, seconds.
+
+    Returns
+    -------
+    x, y : float or ndarray
+        Positions, pixels, of the shape of ``t``.
+    """
+    dt = np.asarray(t, dtype=float) - t_ref
+    return x0 + vx * dt, y0 + vy * dt
+
+
 @dataclasses.dataclass(frozen=True)
 class TrajectoryFit:
-    """x(t) = x0 + vx (t - t_ref), y(t) = y0 + vy (t - t_ref); pixels and pixels per second."""
+    """x(t) = x0 + vx (t - t_ref), y(t) = y0 + vy (t - t_ref); pixels and pixels per second.
+
+    The fits of :mod:`giirs.fit` extend it with what they measured beside the trajectory.
+    """
 
     x0: float
     vx: float
@@ -51,8 +82,12 @@ class TrajectoryFit:
     t_ref: float
 
     def at(self, t: Any) -> tuple[Any, Any]:
-        """Position (x, y) at time(s) ``t`` seconds."""
-        return self.x0 + self.vx * (t - self.t_ref), self.y0 + self.vy * (t - self.t_ref)
+        """Position (x, y) at time(s) ``t`` seconds (:func:`track_positions`)."""
+        return track_positions(self.x0, self.vx, self.y0, self.vy, self.t_ref, t)
+
+    def trajectory(self) -> TrajectoryFit:
+        """The bare trajectory (x0, vx, y0, vy, t_ref), without what a fit adds to it."""
+        return TrajectoryFit(self.x0, self.vx, self.y0, self.vy, self.t_ref)
 
     def to_dict(self) -> dict[str, float]:
         return _clean(self._fields())

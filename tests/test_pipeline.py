@@ -240,9 +240,11 @@ def test_tracks_checked_together_come_out_as_each_alone():
     # regions of several shapes, some cut by the frame edge: each must get what it would get
     # checked alone, to the bit.
     from giirs import instrument
-    from giirs import trajectory as tr
+    from giirs.detection import frame_checks as fc
+    from giirs.geometry import on_detector
     from giirs.noise import exclusion_counts, exclusion_masks, remove_fixed_noise
     from giirs.simulate import StrayLightConfig
+    from giirs.tracks import roi_for_track
 
     seq, _ = scene([PixelStar(122.8, 120.4, 6.0)], sigma_n=6.0, seed=2,
                    straylight=StrayLightConfig(strength=1.0))
@@ -253,17 +255,16 @@ def test_tracks_checked_together_come_out_as_each_alone():
                          (60.5, 328.9), (90.0, 150.0), (-2.5, 10.4)]:
         x = x_ref + velocity * (times - times.mean())
         y = np.full_like(times, y_ref)
-        tracks.append(tr._PredictedTrack(x_ref, y_ref, x, y, tr._visible(x, y, shape)))
+        tracks.append(fc.PredictedTrack(x_ref, y_ref, x, y, on_detector(x, y, shape)))
     counts = exclusion_counts(seq.n_frames, 5)
     for local_background in (True, False):
-        together = tr._track_evidence(seq.frames, tracks, 5, counts, local_background)
+        together = fc.track_evidence(seq.frames, tracks, 5, counts, local_background)
         assert len({together[t][1].shape for t in tracks}) >= 3
         for track in tracks:
             roi, raw, denoised, flux, sigma = together[track]
-            alone = tr._track_evidence(seq.frames, [track], 5, counts, local_background)
+            alone = fc.track_evidence(seq.frames, [track], 5, counts, local_background)
             a_roi, a_raw, a_denoised, a_flux, a_sigma = alone[track]
-            assert roi == a_roi and roi == tr.roi_for_track(track.x_pred, track.y_pred, shape,
-                                                            margin=tr.TRACK_MARGIN_PX)
+            assert roi == a_roi and roi == roi_for_track(track.x_pred, track.y_pred, shape)
             np.testing.assert_array_equal(raw, roi.cut(seq.frames))
             np.testing.assert_array_equal(denoised, a_denoised)
             np.testing.assert_array_equal(  # Eq. 4 of this region by itself
@@ -288,7 +289,7 @@ def test_measurement_reuses_the_detector_work_without_changing_it():
                    seed=4)
     config = PipelineConfig()
     from giirs import instrument
-    from giirs.trajectory import detect_stack
+    from giirs.detection import detect_stack
 
     config = dataclasses.replace(config, psf=dataclasses.replace(config.psf, exposure=1 / 3))
     cands, _ = detect_stack(seq.frames, seq.times, velocity=float(instrument.drift_velocity(

@@ -79,10 +79,10 @@ def test_comoving_stack_of_integer_frames_equals_the_float_sum():
 def test_binomial_smoothing_equals_scipy_correlate1d():
     from scipy import ndimage
 
-    from giirs.trajectory import _BINOMIAL, _binomial_smooth
+    from giirs.detection.stack_image import BINOMIAL, binomial_smooth
 
     image = np.random.default_rng(1).normal(0, 10, (31, 17)).astype(np.float32)
     for axis in (0, 1):
-        np.testing.assert_allclose(_binomial_smooth(image, axis),
-                                   ndimage.correlate1d(image, _BINOMIAL, axis), atol=1e-5)
+        np.testing.assert_allclose(binomial_smooth(image, axis),
+                                   ndimage.correlate1d(image, BINOMIAL, axis), atol=1e-5)
 

@@ -56,6 +56,7 @@ from giirs.evaluate import (
     crlb_errors,
     trajectory_crlb,
 )
+from giirs.geometry import on_detector
 from giirs.gpi import GpiConfig, detect_gpi
 from giirs.pipeline import PipelineConfig, process
 from giirs.result import SequenceResult
@@ -116,8 +117,7 @@ def _truth_positions(truth: Truth, shape: tuple[int, int]) -> list[np.ndarray]:
     """Per frame, the true (x, y) of every star whose centre lies on the detector."""
     out = []
     for k in range(len(truth.times)):
-        pts = [(s.x[k], s.y[k]) for s in truth.stars
-               if -0.5 <= s.x[k] < shape[0] - 0.5 and -0.5 <= s.y[k] < shape[1] - 0.5]
+        pts = [(s.x[k], s.y[k]) for s in truth.stars if on_detector(s.x[k], s.y[k], shape)]
         out.append(np.asarray(pts, dtype=float).reshape(-1, 2))
     return out
 

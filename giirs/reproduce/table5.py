@@ -27,6 +27,7 @@ import pandas as pd
 
 from giirs import instrument, projection
 from giirs.catalog.loaders import default_catalog
+from giirs.geometry import on_detector
 from giirs.recognition import RecognitionConfig, predict_field, recognise
 from giirs.reproduce import Reproduction
 from giirs.reproduce.table2 import constellations, merged_observable
@@ -95,7 +96,7 @@ def _merge_field(x: np.ndarray, y: np.ndarray, mag: np.ndarray, hip: np.ndarray,
 
 
 def _in_frame(x: float, y: float) -> bool:
-    return -0.5 <= x < instrument.N_X - 0.5 and -0.5 <= y < instrument.N_Y - 0.5
+    return bool(on_detector(x, y))
 
 
 def _evaluate(rec, truth_hips: list[set[int]], target_row: int | None) -> tuple[bool, bool]:

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from giirs import instrument, projection, psf
+from giirs.geometry import pixel_edges, pixel_index
 from giirs.sequence import Sequence
 from giirs.simulate.background import (
     BackgroundConfig,
@@ -284,10 +285,10 @@ def _profiles(
     extra = int(np.ceil(np.max(np.abs(smear), initial=0.0) / 2.0))
     nx = 2 * (half_width + extra) + 1
     ny = 2 * half_width + 1
-    i0 = np.floor(x + 0.5).astype(np.int64) - half_width - extra
-    j0 = np.floor(y + 0.5).astype(np.int64) - half_width
-    ex = i0[:, None] + np.arange(nx) - 0.5
-    ey = j0[:, None] + np.arange(ny) - 0.5
+    i0 = pixel_index(x) - half_width - extra
+    j0 = pixel_index(y) - half_width
+    ex = pixel_edges(i0, nx)[:, :-1]
+    ey = pixel_edges(j0, ny)[:, :-1]
     px = psf.smeared_pixel_fractions((x - smear / 2)[:, None], (x + smear / 2)[:, None], ex,
                                      sigma)
     py = psf.pixel_fractions(y[:, None], ey, sigma)

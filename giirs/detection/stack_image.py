@@ -1,0 +1,171 @@
+"""The co-moving stack as a detection image: the matched filter of the stack detector.
+
+The frames summed along the expected drift (:func:`giirs.fusion.comoving_stack`, Eq. 2) are
+smoothed with the binomial kernel that approximates the spot, normalised to a signal-to-noise
+ratio per pixel, and searched for peaks; a peak's sub-pixel position and its concentration
+(point-like or extended) come from the stack too.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from giirs.fusion import comoving_stack
+from giirs.robust import mad_sigma
+
+__all__ = ["BINOMIAL", "CORE_HALF_PX", "RING_HALF_PX", "normalised_stack", "stack_peaks",
+           "refine_peak", "concentration"]
+
+#: The stack's smoothing kernel along each axis: (1/4, 1/2, 1/4) matches the spot of a 0.3 px
+#: PSF smeared by the drift and spread by the stack's rounded shifts.
+BINOMIAL = np.array([0.25, 0.5, 0.25], dtype=np.float32)
+#: Half-size of the 3 x 3 core that holds a point source in the stack, pixels.
+CORE_HALF_PX = 1
+#: Half-size of the 7 x 7 box whose ring (2 to 3 pixels out) gives the local background level.
+RING_HALF_PX = 3
+#: The noise of the stack is a MAD of every this-many-th row and column: the smoothing
+#: correlates neighbours anyway, and a ninth of the pixels pins it well.
+MAD_SAMPLE_STEP = 3
+#: Without noise the MAD vanishes: the smoothed stack of C frames of pixel noise s has a
+#: standard deviation of about 0.85 * 0.375 * sqrt(C) * s (binomial weights, Eq. 1 removal),
+#: and the normalisation never takes less than 0.8 of it.
+NOISELESS_STACK_SIGMA = 0.8 * 0.85 * 0.375
+#: Smallest stack noise used in the normalisation, counts: a stack of zeros stays zeros.
+MIN_STACK_SIGMA = 1e-6
+
+
+def binomial_smooth(image: np.ndarray, axis: int) -> np.ndarray:
+    """``image`` correlated with :data:`BINOMIAL` along ``axis``, edges reflected.
+
+    The same as ``ndimage.correlate1d(image, BINOMIAL, axis)`` (mode "reflect") to float32
+    rounding, in three array operations instead of a generic kernel loop (the detector's hot
+    path).
+    """
+    result = np.empty_like(image, order="C")  # C order whatever the axis, like the input
+    a, out = np.moveaxis(image, axis, 0), np.moveaxis(result, axis, 0)
+    np.add(a[:-2], a[2:], out=out[1:-1])
+    out[1:-1] *= 0.25
+    out[1:-1] += 0.5 * a[1:-1]
+    out[0] = 0.75 * a[0] + 0.25 * a[1]
+    out[-1] = 0.75 * a[-1] + 0.25 * a[-2]
+    return result
+
+
+def normalised_stack(
+    frames: np.ndarray, times: np.ndarray, velocity: float, t_ref: float, highpass: int | None,
+    pad: int = 0, min_coverage: int = 1, pixel_sigma: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The co-moving stack, its matched-filter SNR image and its smoothing along x alone.
+
+    Parameters
+    ----------
+    frames : ndarray, shape (C, N_x, N_y)
+        Raw frames, counts.
+    times : ndarray, shape (C,)
+        Frame times, seconds.
+    velocity : float
+        Drift along +x, pixels per second (Eq. 2).
+    t_ref : float
+        Time the stack refers to, seconds.
+    highpass : int or None
+        Size of the box filter taken off the stack (a background that changes in time), or
+        None.
+    pad : int
+        Rows added on both sides of the detector (:func:`giirs.fusion.comoving_stack`).
+    min_coverage : int
+        Rows to which fewer frames contribute are set to 0 in the SNR image.
+    pixel_sigma : float
+        Per-pixel noise, counts: the floor of the stack noise (:data:`NOISELESS_STACK_SIGMA`).
+
+    Returns
+    -------
+    stack : ndarray, shape (N_x + 2 pad, N_y), float32
+        The co-moving stack (high-passed when asked), counts.
+    norm : ndarray, same shape
+        The binomially smoothed stack over its noise: SNR per pixel.
+    along_x : ndarray, same shape
+        The stack smoothed along x only, counts.
+    """
+    stack, coverage = comoving_stack(frames, times, velocity, t_ref, subtract_mean=True,
+                                     pad=pad)
+    if highpass:
+        # Only a background that changes in time survives the Eq. 1 subtraction, and smoothly.
+        stack -= ndimage.uniform_filter(stack, highpass, mode="nearest")
+    along_x = binomial_smooth(stack, 0)
+    smooth = binomial_smooth(along_x, 1)
+    full = np.nonzero(coverage == frames.shape[0])[0]
+    step = MAD_SAMPLE_STEP
+    rows = slice(full[0], full[-1] + 1, step) if full.size else slice(None, None, step)
+    sigma = mad_sigma(smooth[rows, ::step])
+    sigma = max(sigma, NOISELESS_STACK_SIGMA * np.sqrt(frames.shape[0]) * pixel_sigma)
+    scale = np.sqrt(np.maximum(coverage, 1) / frames.shape[0]).astype(np.float32)
+    norm = smooth / (np.float32(max(sigma, MIN_STACK_SIGMA)) * scale[:, None])
+    norm[coverage < min_coverage] = 0.0
+    return stack, norm, along_x
+
+
+def stack_peaks(norm: np.ndarray, along_x: np.ndarray, threshold: float, limit: int,
+                min_sep: float) -> list[tuple[int, int]]:
+    """Pixels above ``threshold`` in ``norm`` that are local maxima of ``along_x``.
+
+    The threshold uses the fully smoothed, normalised stack (the matched filter); the local
+    maxima are taken before the smoothing along y, which would merge a star 2.5 px from a
+    brighter one into its shoulder (a 0.3 px PSF has no width in y to smooth over).
+
+    Returns
+    -------
+    list of (int, int)
+        At most ``limit`` peaks, strongest first, none closer than ``min_sep`` pixels to a
+        stronger one.
+    """
+    # flatnonzero + divmod: far cheaper than a 2-D np.nonzero on a mostly empty image
+    xs, ys = np.divmod(np.flatnonzero(norm >= threshold), norm.shape[1])
+    if xs.size == 0:
+        return []
+    # Local maxima of along_x over the 3 x 3 neighbourhood (edges replicated), tested on the
+    # pixels above the threshold only.
+    n_x, n_y = along_x.shape
+    di, dj = np.meshgrid(np.arange(-1, 2), np.arange(-1, 2), indexing="ij")
+    neighbours = along_x[np.clip(xs[:, None] + di.ravel(), 0, n_x - 1),
+                         np.clip(ys[:, None] + dj.ravel(), 0, n_y - 1)]
+    local_max = along_x[xs, ys] >= neighbours.max(axis=1)
+    xs, ys = xs[local_max], ys[local_max]
+    order = np.argsort(norm[xs, ys])[::-1]
+    peaks: list[tuple[int, int]] = []
+    for k in order:
+        i, j = int(xs[k]), int(ys[k])
+        if any((i - a) ** 2 + (j - b) ** 2 < min_sep**2 for a, b in peaks):
+            continue
+        peaks.append((i, j))
+        if len(peaks) >= limit:
+            break
+    return peaks
+
+
+def _box(stack: np.ndarray, i: int, j: int, half: int) -> np.ndarray:
+    """The (2 half + 1)^2 box of ``stack`` centred on (i, j), cut by the edges, float64."""
+    return stack[max(i - half, 0) : i + half + 1, max(j - half, 0) : j + half + 1].astype(
+        np.float64)
+
+
+def refine_peak(stack: np.ndarray, i: int, j: int) -> tuple[float, float]:
+    """Sub-pixel peak of the co-moving stack: centre of mass of the positive 3 x 3 values."""
+    r0, c0 = max(i - CORE_HALF_PX, 0), max(j - CORE_HALF_PX, 0)
+    w = np.clip(_box(stack, i, j, CORE_HALF_PX), 0, None)
+    if w.sum() <= 0:
+        return float(i), float(j)
+    xs = np.arange(r0, r0 + w.shape[0])
+    ys = np.arange(c0, c0 + w.shape[1])
+    return float(w.sum(1) @ xs / w.sum()), float(w.sum(0) @ ys / w.sum())
+
+
+def concentration(stack: np.ndarray, i: int, j: int) -> float:
+    """Share of the 3 x 3 peak energy above the level of the ring from 2 to 3 pixels out."""
+    big = _box(stack, i, j, RING_HALF_PX)
+    core = _box(stack, i, j, CORE_HALF_PX)
+    ring_n = big.size - core.size
+    if ring_n <= 0 or core.sum() <= 0:
+        return 0.0
+    ring_level = (big.sum() - core.sum()) / ring_n
+    return float((core.sum() - ring_level * core.size) / core.sum())

@@ -1,0 +1,125 @@
+"""Noise statistics of a sequence: the per-pixel random noise and tests of a changing sky.
+
+Beside the fixed-noise removal of :mod:`giirs.noise` (Eq. 1, 4, 5), which takes off what does
+not change over the sequence, the pipeline needs to know how large the random part is
+(:func:`estimate_pixel_noise`) and whether the background changes during the sequence, which
+the Eq. 1/4 masks cannot remove (stray light near local midnight brightens the sky within the
+8 s of a sequence).
+
+That last question is asked at two scales, for two decisions, so it has two tests:
+
+:func:`sky_level_varies`
+    The whole detector, once per sequence: the stack detector then high-passes its co-moving
+    stack and takes a local background plane off each candidate's per-frame fluxes. Its sample
+    is large (every 8th row and column, ~1,300 pixels a frame), so the frame levels are means
+    of values clipped about the sky level, which resolve changes well below one count (a
+    median of integer counts moves in steps of half a count), and the test is their range.
+:func:`region_level_varies`
+    The few dozen pixels of one track's PSF fit, per track: the fit then gives every frame a
+    background offset of its own. Stray light is a glow from one edge of the frame, so the
+    change at a track is not the frame's: a track far from the glow needs no offsets when the
+    frame as a whole brightens. Its sample is small (some 80 pixels a frame, the spot's few
+    among them), so the frame levels are medians and their spread a MAD, which a frame or two
+    with an impulse hit cannot drive.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from giirs import instrument
+from giirs.robust import mad_sigma, median, row_medians
+
+__all__ = ["estimate_pixel_noise", "sky_level_varies", "region_level_varies"]
+
+#: Sky-level test: values beyond this many noise sigmas from the sky level (stars, impulse
+#: hits) are clipped before the frame means are taken.
+SKY_CLIP_SIGMA = 6.0
+#: Sky-level test: the frame means must spread (max - min) over this many standard errors of
+#: one mean; the range of 24 means of pure noise is about 4 of them.
+SKY_CHANGE_STANDARD_ERRORS = 8.0
+#: Region test: the frame medians must spread (1.4826 MAD) over this many standard errors of
+#: one median.
+REGION_CHANGE_STANDARD_ERRORS = 4.0
+#: Standard error of the median of K normal values, in sigma / sqrt(K) (sqrt(pi / 2)).
+MEDIAN_STANDARD_ERROR = 1.25
+
+
+def estimate_pixel_noise(frames: np.ndarray, step: int = 3) -> float:
+    """Per-pixel temporal noise sigma from two middle frames: 1.4826 MAD(I_a - I_b) / sqrt 2.
+
+    The difference removes the fixed noise; the median ignores the few star pixels. Every
+    ``step``-th row and column (about 9,000 pixels) pins sigma to about 1 %.
+
+    Parameters
+    ----------
+    frames : ndarray, shape (C, N_x, N_y)
+        Raw frames, counts; C >= 2.
+    step : int
+        Sampling step along both axes.
+
+    Returns
+    -------
+    float
+        Noise standard deviation, counts.
+    """
+    a = frames.shape[0] // 2
+    diff = np.subtract(frames[a, ::step, ::step], frames[a - 1, ::step, ::step],
+                       dtype=np.float32)
+    return mad_sigma(diff) / float(np.sqrt(2.0))
+
+
+def sky_level_varies(frames: np.ndarray, noise_sigma: float, step: int = 8) -> bool:
+    """True when the sky level of the whole detector changes during the sequence beyond its
+    noise (see the module docstring).
+
+    Parameters
+    ----------
+    frames : ndarray, shape (C, N_x, N_y)
+        Raw frames, counts.
+    noise_sigma : float
+        Per-pixel noise, counts (the rounding to whole counts is added to it).
+    step : int
+        Sampling step along both axes.
+
+    Returns
+    -------
+    bool
+    """
+    sample = frames[:, ::step, ::step].reshape(frames.shape[0], -1).astype(np.float32)
+    # Frame means of values clipped about the sequence's sky level ignore stars and impulse
+    # hits but, unlike the median of integer counts, do not jump by half a count; a sky that
+    # brightens by more than the clip still moves them by the clip width.
+    sigma = float(np.sqrt(noise_sigma**2 + instrument.ROUNDING_VARIANCE))
+    centre = median(sample[sample.shape[0] // 2])
+    clip = SKY_CLIP_SIGMA * sigma
+    levels = np.clip(sample, centre - clip, centre + clip).mean(axis=1)
+    spread = float(np.max(levels) - np.min(levels))
+    return spread > SKY_CHANGE_STANDARD_ERRORS * sigma / np.sqrt(sample.shape[1])
+
+
+def region_level_varies(region: np.ndarray, pixels: np.ndarray, frames: np.ndarray,
+                        noise_sigma: float) -> bool:
+    """True when the per-frame median level of a track's region changes beyond its noise
+    (see the module docstring).
+
+    Parameters
+    ----------
+    region : ndarray, shape (C, h, w)
+        Raw frames of the region, counts.
+    pixels : ndarray of bool, shape (h, w)
+        Pixels to use (the others, e.g. saturated ones, are left out).
+    frames : ndarray of bool, shape (C,)
+        Frames to use.
+    noise_sigma : float
+        Per-pixel noise, counts.
+
+    Returns
+    -------
+    bool
+    """
+    values = region.reshape(region.shape[0], -1)[frames]
+    levels = row_medians(values if pixels.all() else values[:, pixels.ravel()])
+    spread = mad_sigma(levels)
+    return bool(spread > REGION_CHANGE_STANDARD_ERRORS * MEDIAN_STANDARD_ERROR * noise_sigma
+                / np.sqrt(max(int(pixels.sum()), 1)))
