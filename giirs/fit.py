@@ -100,7 +100,10 @@ def fit_track_lsf(
     Each axis is fitted separately by linear least squares, as in the paper. Frames whose
     residual exceeds ``clip_sigma`` robust standard deviations (1.4826 MAD, but at least
     ``min_clip_px``) on either axis are rejected and the fit repeated, so that one frame
-    corrupted by a cosmic ray or a neighbouring star does not bend the line.
+    corrupted by a cosmic ray or a neighbouring star does not bend the line. The rejection
+    stops when the inliers no longer change, when fewer than 3 would be left, or after
+    ``max_iter`` fits; the line returned is always the fit of the inliers returned, its
+    residuals and RMS those of that line.
 
     Parameters
     ----------
@@ -136,10 +139,12 @@ def fit_track_lsf(
                          f"{int(inliers.sum())}")
     tt = t - t_ref
     measured = inliers.copy()
-    for _ in range(max_iter):
+    for iteration in range(max_iter):
         bx, ax = _line_lstsq(tt[inliers], x[inliers])
         by, ay = _line_lstsq(tt[inliers], y[inliers])
         rx, ry = x - (bx + ax * tt), y - (by + ay * tt)
+        if iteration == max_iter - 1:
+            break  # no refit left: the fit, its residuals and its inliers stay one set
         sx = max(MAD_TO_SIGMA * median(np.abs(rx[inliers])), min_clip_px / clip_sigma)
         sy = max(MAD_TO_SIGMA * median(np.abs(ry[inliers])), min_clip_px / clip_sigma)
         keep = measured & (np.abs(rx) <= clip_sigma * sx) & (np.abs(ry) <= clip_sigma * sy)
@@ -207,6 +212,9 @@ class PsfTrackFit(TrajectoryFit):
         Reduced chi-square of each frame in the fitted region.
     success : bool
     nfev : int
+    message : str
+        How the optimiser ended when not by its Gauss-Newton steps, and a singular covariance
+        ("" when neither happened).
     """
 
     covariance: np.ndarray
@@ -216,6 +224,7 @@ class PsfTrackFit(TrajectoryFit):
     chi2_frames: np.ndarray
     success: bool
     nfev: int
+    message: str = ""
 
     @property
     def flux(self) -> float:
@@ -313,7 +322,7 @@ def fit_track_psf(
     nfev, success = 0, False
     for attempt in range(2):  # the fit, and once more without its outlier frames
         model.select(use)
-        p, p_eval, jac, n_eval, success = _gauss_newton(model, p, config)
+        p, p_eval, jac, n_eval, success, message = _gauss_newton(model, p, config)
         nfev += n_eval
         # Drop frames the model cannot explain (impulse hit, crossing neighbour) and refit once.
         chi2 = model.frame_chi2(p_eval)
@@ -335,8 +344,10 @@ def fit_track_psf(
         cov = np.linalg.inv(jac.T @ jac) * scale
     except np.linalg.LinAlgError:
         cov = np.full((4, 4), np.nan)
+        message = "; ".join(filter(None, [message, "singular Jacobian: no covariance"]))
     x0, vx, y0, vy = (float(v) for v in p)
-    return PsfTrackFit(x0, vx, y0, vy, init.t_ref, cov, amp, bkg, use, chi2, success, int(nfev))
+    return PsfTrackFit(x0, vx, y0, vy, init.t_ref, cov, amp, bkg, use, chi2, success, int(nfev),
+                       message)
 
 
 def _solve(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray:
@@ -487,7 +498,7 @@ _PARAM_SCALE = np.array([0.1, 0.05, 0.1, 0.05])
 
 
 def _gauss_newton(model: _TrackModel, p: np.ndarray, config: PsfFitConfig
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, bool]:
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, bool, str]:
     """Minimise the variable-projection residuals over the four trajectory parameters.
 
     Plain Gauss-Newton steps (halved while they raise the sum of squares) from a seed that is
@@ -510,20 +521,25 @@ def _gauss_newton(model: _TrackModel, p: np.ndarray, config: PsfFitConfig
     nfev : int
         Model evaluations.
     success : bool
+    message : str
+        Why the Gauss-Newton steps gave way to Levenberg-Marquardt and how that ended ("" when
+        the steps converged).
     """
     r = model.residuals(p)
     ss = float(r @ r)
     nfev = 1
+    why = f"Gauss-Newton: {config.max_nfev} evaluations"
     while nfev < config.max_nfev:
         jac = model.jacobian(p)
         try:
             inverse = np.linalg.inv(jac.T @ jac)
         except np.linalg.LinAlgError:
+            why = "Gauss-Newton: singular normal matrix"
             break
         step = -(inverse @ (jac.T @ r))
         std = np.sqrt(np.abs(np.diag(inverse)))
         if np.all(np.abs(step) <= np.maximum(config.step_tolerance * std, MIN_STEP)):
-            return p + step, p, jac, nfev, True
+            return p + step, p, jac, nfev, True, ""
         for _ in range(MAX_HALVINGS):
             trial = p + step
             r_new = model.residuals(trial)
@@ -533,9 +549,11 @@ def _gauss_newton(model: _TrackModel, p: np.ndarray, config: PsfFitConfig
                 break
             step *= 0.5
         else:
+            why = "Gauss-Newton: no descent"
             break  # no descent along the Gauss-Newton direction
         p, r, ss = trial, r_new, ss_new
     res = least_squares(model.residuals, p, jac=model.jacobian, method="lm",
                         max_nfev=config.max_nfev, ftol=LM_FTOL, xtol=LM_XTOL,
                         x_scale=_PARAM_SCALE)
-    return res.x, res.x, res.jac, nfev + int(res.nfev), bool(res.success)
+    return (res.x, res.x, res.jac, nfev + int(res.nfev), bool(res.success),
+            f"{why}; Levenberg-Marquardt: {res.message}")

@@ -36,6 +36,7 @@ from giirs.fit import (
     FIT_ROW_MARGIN_PX,
     LineFit,
     PsfFitConfig,
+    PsfTrackFit,
     fit_track_lsf,
     fit_track_psf,
 )
@@ -131,7 +132,11 @@ class PipelineConfig:
 
 @dataclasses.dataclass(frozen=True)
 class StarMeasurement:
-    """Per-frame and fitted measurements of one accepted track."""
+    """Per-frame and fitted measurements of one accepted track.
+
+    ``method`` is the fit whose positions ``x, y`` are reported (``"psf"`` or ``"lsf"``);
+    ``fallback`` says why the configured PSF fit does not stand, when it does not ("" else).
+    """
 
     candidate: TrackCandidate
     x_com: np.ndarray
@@ -144,6 +149,7 @@ class StarMeasurement:
     method: str
     visible: np.ndarray
     detected: np.ndarray
+    fallback: str = ""
 
 
 def measure_track(
@@ -216,6 +222,7 @@ def measure_track(
             lsf = None
     psf = None
     method = "lsf"
+    fallback = ""
     if lsf is None:
         track, n = candidate.trajectory(), len(times)
         seed = LineFit(track.x0, track.vx, track.y0, track.vy, track.t_ref, np.zeros(n, bool),
@@ -232,17 +239,34 @@ def measure_track(
                                 noise_sigma=noise_sigma, config=config.psf, frames_mask=visible,
                                 saturation=config.saturation,
                                 y_limits=None if limits == (-np.inf, np.inf) else limits)
-        except (np.linalg.LinAlgError, ValueError):
-            psf = None  # the line fit stands
-        converged = psf is not None and psf.success and bool(
-            np.all(np.isfinite([psf.x0, psf.vx, psf.y0, psf.vy])))
-        if (converged and abs(psf.x0 - seed.x0) < PSF_MAX_SHIFT_PX
-                and abs(psf.y0 - seed.y0) < PSF_MAX_SHIFT_PX):
-            method = "psf"
-        else:
+            fallback = _psf_rejection(psf, seed)
+        except np.linalg.LinAlgError as exc:
+            fallback = f"PSF fit failed in its linear algebra ({exc})"
+        except ValueError as exc:
+            fallback = f"PSF fit impossible: {exc}"
+        if fallback:
             psf = None
+            fallback += ("; the line fit (Eq. 13-14) stands" if lsf is not None
+                         else "; the detector's track stands")
+        else:
+            method = "psf"
     x, y = (psf if method == "psf" else lsf if lsf is not None else seed).at(times)
-    return StarMeasurement(candidate, xc, yc, flux, lsf, psf, x, y, method, visible, detected)
+    return StarMeasurement(candidate, xc, yc, flux, lsf, psf, x, y, method, visible, detected,
+                           fallback)
+
+
+def _psf_rejection(psf: PsfTrackFit, seed: LineFit) -> str:
+    """Why the PSF fit cannot stand ("" when it can): not converged, not finite, or moved
+    ``PSF_MAX_SHIFT_PX`` or more from its seed."""
+    if not psf.success:
+        return f"PSF fit did not converge ({psf.message or 'no reason given'})"
+    if not np.all(np.isfinite([psf.x0, psf.vx, psf.y0, psf.vy])):
+        return "PSF fit gave non-finite parameters"
+    dx, dy = psf.x0 - seed.x0, psf.y0 - seed.y0
+    if abs(dx) >= PSF_MAX_SHIFT_PX or abs(dy) >= PSF_MAX_SHIFT_PX:
+        return (f"PSF fit moved ({dx:+.2f}, {dy:+.2f}) px from its seed (limit "
+                f"{PSF_MAX_SHIFT_PX:g} px)")
+    return ""
 
 
 def psf_seed(line: LineFit, config: PsfFitConfig) -> LineFit:
@@ -280,6 +304,8 @@ def _star_result(m: StarMeasurement, times: np.ndarray) -> StarResult:
         "support": m.candidate.support,
         "saturated": m.candidate.saturated,
     }
+    if m.fallback:
+        extra["fit_fallback"] = m.fallback
     if m.lsf is not None:
         extra["fit_lsf"] = {"x0": m.lsf.x0, "vx": m.lsf.vx, "y0": m.lsf.y0, "vy": m.lsf.vy,
                             "t_ref": m.lsf.t_ref, "rms": m.lsf.rms}
@@ -480,6 +506,8 @@ def _run(sequence: Sequence, config: PipelineConfig, recorder: Recorder) -> Sequ
         k = len(stars)
         star = _star_result(m, times)
         stars.append(star)
+        if m.fallback:
+            recorder.log(f"star {k}: {m.fallback}", level="WARN")
         if rec:
             recorder.stage("centroid", star=k, t=times, x_com=m.x_com, y_com=m.y_com,
                            flux=m.com_flux)

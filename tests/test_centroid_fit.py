@@ -212,3 +212,43 @@ def test_psf_fit_with_frame_offsets_and_saturated_pixels_is_exact_without_noise(
     assert fit.y0 == pytest.approx(y0, abs=1e-6)
     np.testing.assert_allclose(fit.backgrounds - fit.backgrounds.mean(),
                                np.linspace(0.0, 40.0, 24) - 20.0, atol=1e-6)
+
+
+def _staircase_track():
+    """A line whose outliers come to light one per refit: each hides behind a larger one."""
+    x = 100.0 + V * (TIMES - T_REF) + np.random.default_rng(5).normal(0, 0.02, 24)
+    y = np.full(24, 50.3) + np.random.default_rng(6).normal(0, 0.02, 24)
+    for k, dx in enumerate((20.0, 8.0, 3.5, 1.6, 0.8, 0.45)):
+        x[k] += dx  # bunched at the start, so each bends the line towards the next
+    return x, y
+
+
+@pytest.mark.parametrize("max_iter", [1, 2, 3, 5, 7])
+def test_lsf_line_inliers_and_rms_are_one_fit_when_the_refits_run_out(max_iter):
+    # The staircase needs 7 fits (6 rejections, one per refit, and a last fit that rejects
+    # nothing more): with fewer allowed (the default 5 among them) the rejection is cut short,
+    # and the line, its residuals, its RMS and its inlier mask must still be one fit.
+    x, y = _staircase_track()
+    fit = fit_track_lsf(TIMES, x, y, max_iter=max_iter)
+    ref = fit_track_lsf(TIMES, x, y, max_iter=50)
+    assert ref.inliers[6:].all() and not ref.inliers[:6].any()
+    assert (fit.inliers.sum() > ref.inliers.sum()) == (max_iter < 7)
+    tt = TIMES - T_REF
+    vx, bx = np.polyfit(tt[fit.inliers], x[fit.inliers], 1)
+    vy, by = np.polyfit(tt[fit.inliers], y[fit.inliers], 1)
+    assert (fit.x0, fit.vx, fit.y0, fit.vy) == pytest.approx((bx, vx, by, vy), abs=1e-9)
+    np.testing.assert_allclose(fit.residual_x, x - fit.at(TIMES)[0], atol=1e-12)
+    np.testing.assert_allclose(fit.residual_y, y - fit.at(TIMES)[1], atol=1e-12)
+    assert fit.rms == pytest.approx(np.sqrt(np.mean(fit.residual_x[fit.inliers] ** 2
+                                                    + fit.residual_y[fit.inliers] ** 2)))
+
+
+def test_psf_fit_says_why_it_did_not_converge():
+    x_ref, y0 = 15.2, 5.3
+    cube = _track_cube(x_ref, y0, 300.0, sigma_n=2.0, bg=np.full((30, 11), 200.0))
+    fit = fit_track_psf(cube, TIMES, _seed(x_ref, y0), noise_sigma=2.0,
+                        config=PsfFitConfig(max_nfev=1))
+    assert not fit.success
+    assert "Levenberg-Marquardt" in fit.message and "evaluations" in fit.message
+    converged = fit_track_psf(cube, TIMES, _seed(x_ref, y0), noise_sigma=2.0)
+    assert converged.success and converged.message == ""

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import re
 
 import numpy as np
 import pytest
@@ -309,3 +310,56 @@ def test_measurement_reuses_the_detector_work_without_changing_it():
                                                                   fresh.lsf.vx)
         np.testing.assert_array_equal(reused.x, fresh.x)
         np.testing.assert_array_equal(reused.y, fresh.y)
+
+
+def _fallbacks(result, rec):
+    warned = [m for level, m in rec.messages if level == "WARN"]
+    return [s.extra.get("fit_fallback") for s in result.stars], warned
+
+
+def test_psf_fit_that_does_not_converge_says_so_in_the_record_and_the_log():
+    seq, _ = scene([PixelStar(122.8, 165.37, 5.0)], sigma_n=4.0, seed=3)
+    config = PipelineConfig(psf=dataclasses.replace(PipelineConfig().psf, max_nfev=1))
+    rec = MemoryRecorder()
+    result = process(seq, config, recorder=rec)
+    assert result.status == "ok"
+    star = result.stars[0]
+    assert star.extra["method"] == "lsf"
+    reasons, warned = _fallbacks(result, rec)
+    assert reasons[0].startswith("PSF fit did not converge (") and "Levenberg" in reasons[0]
+    assert reasons[0].endswith("; the line fit (Eq. 13-14) stands")
+    assert f"star 0: {reasons[0]}" in warned
+    # and without a fallback there is no such key and no such warning
+    result = process(seq, recorder=(rec := MemoryRecorder()))
+    reasons, warned = _fallbacks(result, rec)
+    assert reasons == [None] and not any("PSF fit" in m for m in warned)
+
+
+def test_psf_fit_that_moves_too_far_or_fails_says_so(monkeypatch):
+    seq, _ = scene([PixelStar(122.8, 165.37, 5.0)], sigma_n=4.0, seed=3)
+    fit_track_psf = pipeline.fit_track_psf
+
+    def moved(*args, **kw):  # the fit lands on another spot, 3.5 px away along y
+        fit = fit_track_psf(*args, **kw)
+        return dataclasses.replace(fit, y0=fit.y0 + 3.5)
+
+    def singular(*args, **kw):
+        raise np.linalg.LinAlgError("Singular matrix")
+
+    def no_room(cube, times, init, **kw):  # neighbours on both sides, 0.4 px away
+        return fit_track_psf(cube, times, init, **{**kw, "y_limits": (init.y0 - 0.2,
+                                                                      init.y0 + 0.2)})
+
+    # (the seed is the phase-corrected line fit: a few hundredths from where the fit lands)
+    expected = {moved: r"PSF fit moved \([+-]0\.0\d, \+3\.[45]\d\) px from its seed \(limit 3 px\)",
+                singular: r"PSF fit failed in its linear algebra \(Singular matrix\)",
+                no_room: r"PSF fit impossible: columns \d+\.\.\d+ leave no room for the fit"}
+    for replacement, pattern in expected.items():
+        monkeypatch.setattr(pipeline, "fit_track_psf", replacement)
+        rec = MemoryRecorder()
+        result = process(seq, recorder=rec)
+        reasons, warned = _fallbacks(result, rec)
+        assert result.stars[0].extra["method"] == "lsf"
+        stands = r"; the line fit \(Eq. 13-14\) stands"
+        assert re.fullmatch(pattern + stands, reasons[0]), reasons[0]
+        assert f"star 0: {reasons[0]}" in warned
