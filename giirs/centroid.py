@@ -88,7 +88,7 @@ def track_com(
     """
     n, n_x, n_y = frames.shape
     pad = half + search
-    padded = np.zeros((n, n_x + 2 * pad, n_y + 2 * pad), dtype=frames.dtype)  # np.pad, faster
+    padded = np.zeros((n, n_x + 2 * pad, n_y + 2 * pad), dtype=frames.dtype)  # np.pad costs more
     padded[:, pad : pad + n_x, pad : pad + n_y] = frames
     x_pred = np.asarray(x_pred, dtype=float)
     y_pred = np.asarray(y_pred, dtype=float)

@@ -26,7 +26,7 @@ from scipy.special import ellipe
 
 from giirs import instrument
 from giirs.geometry import pixel_edges, pixel_index
-from giirs.psf import profile_and_derivative
+from giirs.psf import STAMP_HALF_WIDTH_PX, profile_and_derivative
 from giirs.result import track_positions
 
 __all__ = [
@@ -42,6 +42,8 @@ __all__ = [
 
 #: Match radius of the detection protocol, pixels.
 MATCH_RADIUS_PX: float = 1.5
+#: Assignment cost of a pair farther apart than the match radius: never chosen over a match.
+_NO_MATCH_COST = 1e6
 
 
 @dataclasses.dataclass
@@ -93,7 +95,7 @@ def match_frame(
         return DetectionCounts(0, len(detected), len(true))
     dist = np.linalg.norm(detected[:, None, :] - true[None, :, :], axis=-1)
     # Minimum-cost assignment where too-distant pairs cost more than any valid one.
-    cost = np.where(dist <= radius, dist, 1e6)
+    cost = np.where(dist <= radius, dist, _NO_MATCH_COST)
     rows, cols = linear_sum_assignment(cost)
     tp = int(np.sum(dist[rows, cols] <= radius))
     return DetectionCounts(tp, len(detected) - tp, len(true) - tp)
@@ -161,7 +163,7 @@ def trajectory_crlb(
     quantized: bool = True,
     fixed_noise: str = "unknown",
     flux: str = "known",
-    half_width: int = 4,
+    half_width: int = STAMP_HALF_WIDTH_PX,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Cramer-Rao bound of the per-frame position of a star on a straight track.
 

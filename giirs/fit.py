@@ -76,8 +76,8 @@ class LineFit(TrajectoryFit):
 
 
 def _line_lstsq(t: np.ndarray, v: np.ndarray) -> tuple[float, float]:
-    """Intercept and slope of the least-squares line v = b + slope t (normal equations in
-    closed form: a tenth of the cost of ``np.linalg.lstsq`` on a dozen points)."""
+    """Intercept and slope of the least-squares line v = b + slope t (the normal equations in
+    closed form: a dozen points do not need ``np.linalg.lstsq``'s general machinery)."""
     t_mean, v_mean = float(t.mean()), float(v.mean())
     dt = t - t_mean
     spread = float(dt @ dt)
@@ -354,7 +354,7 @@ def _solve(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """Solve the normal equations; a frame whose model vanishes (spot off the region) makes
     the Gram matrix singular, and then the minimum-norm least-squares solution is taken."""
     # Cholesky (LAPACK dposv): the Gram matrix is symmetric positive definite unless singular,
-    # and the bare LAPACK call costs a third of np.linalg.solve on 24 x 24 (2.4 vs 7.8 us).
+    # and the bare LAPACK call spares np.linalg.solve's checks, which dominate at 24 x 24.
     _, solution, info = dposv(gram, rhs)
     if info == 0:
         return solution
@@ -502,9 +502,8 @@ def _gauss_newton(model: _TrackModel, p: np.ndarray, config: PsfFitConfig
     """Minimise the variable-projection residuals over the four trajectory parameters.
 
     Plain Gauss-Newton steps (halved while they raise the sum of squares) from a seed that is
-    already within a fraction of a pixel: 2-4 evaluations of residuals and Jacobian on the
-    simulator's tracks, where ``least_squares(method="lm")`` took 5 residual and 4 Jacobian
-    evaluations plus its own set-up (whole fit 2.1 ms against 1.4 ms per star, same model).
+    already within a fraction of a pixel take 2-4 evaluations of residuals and Jacobian on the
+    simulator's tracks, fewer than ``least_squares(method="lm")`` needs from the same seed.
     The stopping rule is statistical (``config.step_tolerance``); MINPACK's Levenberg-Marquardt
     (``least_squares(method="lm")``) takes over when the steps fail, e.g. from a poor seed.
 

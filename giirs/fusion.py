@@ -71,10 +71,11 @@ def comoving_stack(
     """
     n, n_x = frames.shape[:2]
     shifts = frame_shifts(times, velocity, t_ref)
-    # Integer frames are summed exactly in int32 (three times faster than into float32), and
-    # the Eq. 1 mean taken off as C * stack - sum_s c_s shift_s(total), exact while that fits.
+    # Integer frames are summed exactly in int32 (no float32 copy of the cube, no rounding),
+    # and the Eq. 1 mean taken off as C * stack - sum_s c_s shift_s(total), exact while that
+    # fits.
     exact = (frames.dtype.kind in "iu" and frames.dtype.itemsize <= 2
-             and n * n * (1 << 16) < (1 << 31))
+             and n * n * (1 << 16) <= np.iinfo(np.int32).max)
     acc = np.int32 if exact else np.float32
     stack = np.zeros((n_x + 2 * pad, frames.shape[2]), dtype=acc)
     coverage = np.zeros(n_x + 2 * pad, dtype=int)

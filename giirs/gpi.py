@@ -63,7 +63,8 @@ class GpiConfig:
     segment_alpha: float | None = None
 
 
-def projection_peaks(profile: np.ndarray, k: float = 3.0, max_peaks: int = 20) -> np.ndarray:
+def projection_peaks(profile: np.ndarray, k: float = GpiConfig.k,
+                     max_peaks: int = GpiConfig.max_peaks) -> np.ndarray:
     """Indices of the maxima of the runs of ``profile`` above mean + k std.
 
     Parameters

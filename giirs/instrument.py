@@ -99,6 +99,7 @@ def frame_threshold(
     from frame i has moved by more than one spot diameter d and cannot overlap the spot of
     frame i. At delta = 0 this gives ceil(4.61) = 5, the value the paper sets.
     """
+    # (less a hair: a ratio that is an integer but for rounding stays that integer)
     return int(math.ceil(frame_threshold_exact(dec_deg, spot_size_px, frame_rate_hz) - 1e-9))
 
 

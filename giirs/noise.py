@@ -94,9 +94,8 @@ def exclusion_masks(frames: np.ndarray, n_s: int) -> np.ndarray:
     return masks
 
 
-#: Frames up to this many pixels (a track's region of interest) take the cumulative-sum path.
-#: Measured on 24 frames: it wins below ~800 pixels (0.034 against 0.069 ms at 231), the
-#: running window above (0.115 against 0.41 ms at 2000: the cumulative sums' gathers).
+#: Frames up to this many pixels (a track's region of interest) take the cumulative-sum path,
+#: which is the faster of the two below the measured crossover (docs/performance.md).
 _SMALL_FRAME_PIXELS = 768
 
 

@@ -46,7 +46,7 @@ from giirs.noise import exclusion_masks, global_mask, remove_fixed_noise
 from giirs.noise_stats import estimate_pixel_noise
 from giirs.recorder import NullRecorder, Recorder
 from giirs.result import FramePosition, SequenceResult, StarResult
-from giirs.segment import segment, segmentation_thresholds
+from giirs.segment import PAPER_ALPHA, segment, segmentation_thresholds
 from giirs.sequence import Sequence
 from giirs.tracks import TrackCandidate, roi_for_track
 
@@ -94,7 +94,7 @@ class PipelineConfig:
     detector: str = "stack"
     refine: str = "psf"
     noise_mask: str = "eq4"
-    alpha: float = 3.0
+    alpha: float = PAPER_ALPHA
     spot_size_px: float = instrument.SPOT_SIZE_PX
     saturation: float | None = float(instrument.SATURATION_COUNTS)
     max_target_distance_px: float = 25.0

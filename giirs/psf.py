@@ -32,6 +32,9 @@ __all__ = [
 ]
 
 _INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
+#: Half-size of a rendered stamp (and of the CRLB's pixel grid around a track), pixels: beyond
+#: 4 px a 0.3 px Gaussian holds nothing (the simulator widens it for wider PSFs).
+STAMP_HALF_WIDTH_PX = 4
 #: A spot that moves less than this during the exposure is taken as still, pixels: the closed
 #: form of the smeared fraction divides by the motion.
 STILL_PX = 1e-6
@@ -138,7 +141,7 @@ def spot_profiles(
     sigma: float,
     *,
     smear_x: float = 0.0,
-    half_width: int = 4,
+    half_width: int = STAMP_HALF_WIDTH_PX,
 ) -> tuple[int, int, np.ndarray, np.ndarray]:
     """Separable x and y profiles of a spot centred (at mid-exposure) on (x, y).
 
@@ -184,7 +187,7 @@ def render_spot(
     sigma: float,
     *,
     smear_x: float = 0.0,
-    half_width: int = 4,
+    half_width: int = STAMP_HALF_WIDTH_PX,
 ) -> None:
     """Add a pixel-integrated (and optionally smeared) Gaussian spot to ``image`` in place.
 

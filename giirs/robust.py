@@ -1,10 +1,10 @@
 """Robust statistics of the detector and the fits: medians and the MAD standard deviation.
 
 They run a few dozen times per sequence on arrays of 20 to 10 000 values, where ``np.median``
-is slow twice over: its checks cost ~15 us per call, and for an even count it partitions at
-two ranks, which on data with many ties (integer counts and their Eq. 4 means) took 50 us
-instead of 7 us for 6 000 values. Here one ``np.partition`` at the middle rank does it, the
-lower middle value of an even count being the largest of the first half. Inputs are finite.
+is slow twice over: its checks weigh on small arrays, and for an even count it partitions at
+two ranks, which is slow on data with many ties (integer counts and their Eq. 4 means). Here
+one ``np.partition`` at the middle rank does it, the lower middle value of an even count being
+the largest of the first half. Inputs are finite. (Figures: docs/performance.md.)
 """
 
 from __future__ import annotations

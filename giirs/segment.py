@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["segmentation_thresholds", "segment"]
+__all__ = ["PAPER_ALPHA", "segmentation_thresholds", "segment"]
+
+#: The adjustment parameter alpha of Eq. 7 as the paper sets it.
+PAPER_ALPHA = 3.0
 
 
 def segmentation_thresholds(
-    denoised: np.ndarray, alpha: float = 3.0, min_nonzero_fraction: float = 0.1
+    denoised: np.ndarray, alpha: float = PAPER_ALPHA, min_nonzero_fraction: float = 0.1
 ) -> np.ndarray:
     """Per-frame thresholds T_i = mean(s_i) + alpha * std(s_i) (Eq. 7).
 

@@ -46,6 +46,10 @@ __all__ = [
 ]
 
 
+#: Range (low, high) of an impulse hit's peak above the sky, counts.
+COSMIC_COUNTS: tuple[float, float] = (200.0, 900.0)
+
+
 @dataclasses.dataclass(frozen=True)
 class VignettingConfig:
     """Lens-hood shading of the four corners (Section II-B, Fig. 1).
@@ -173,7 +177,7 @@ class BackgroundConfig:
     hot_counts: tuple[float, float] = (300.0, 2000.0)
     sigma_n: float = 2.0
     cosmic_rays: int = 0
-    cosmic_counts: tuple[float, float] = (200.0, 900.0)
+    cosmic_counts: tuple[float, float] = COSMIC_COUNTS
     quantize: bool = True
     saturation: float = float(instrument.SATURATION_COUNTS)
     vignetting: VignettingConfig = VignettingConfig()
@@ -271,6 +275,8 @@ def white_noise(
     return noise
 
 
+#: Range of an impulse hit's other pixels, as fractions of its first pixel's peak.
+_BLOB_TAIL = (0.3, 0.8)
 #: Pixel offsets of the impulse-hit blob shapes (1, 2 or 3 pixels).
 _BLOBS: tuple[tuple[tuple[int, int], ...], ...] = (
     ((0, 0),),
@@ -285,7 +291,7 @@ def add_cosmic_rays(
     frames: np.ndarray,
     count: int,
     rng: np.random.Generator,
-    counts: tuple[float, float] = (200.0, 900.0),
+    counts: tuple[float, float] = COSMIC_COUNTS,
 ) -> list[dict[str, float]]:
     """Add ``count`` single-frame impulse hits (cosmic rays) to ``frames`` in place.
 
@@ -307,7 +313,7 @@ def add_cosmic_rays(
         peak = float(rng.uniform(*counts))
         blob = _BLOBS[int(rng.integers(len(_BLOBS)))]
         for n, (di, dj) in enumerate(blob):
-            frames[k, i + di, j + dj] += peak if n == 0 else peak * rng.uniform(0.3, 0.8)
+            frames[k, i + di, j + dj] += peak if n == 0 else peak * rng.uniform(*_BLOB_TAIL)
         hits.append({"frame": k, "x": i, "y": j, "peak": round(peak, 3)})
     return hits
 

@@ -67,6 +67,17 @@ DEFAULT_LOS_DEC: float = 9.6
 POINTING_ERROR_PX: tuple[float, float] = (0.6, -0.4)
 #: Seed of the sample data set.
 SAMPLE_SEED: int = 2019
+#: Linear GMST (IAU 1982, in UT): its value at J2000.0, degrees, its rate, degrees per day,
+#: and the Julian date of J2000.0.
+_GMST_J2000_DEG, _GMST_RATE_DEG_PER_DAY, _J2000_JD = 280.46061837, 360.98564736629, 2451545.0
+#: The day's scene (:func:`day_sequences`): one star at a seeded t = 0 position in these x and
+#: y ranges (pixels, well inside the frame), of this magnitude, at this sigma_n, with the line
+#: of sight turned by up to this many degrees of RA from the anti-satellite direction.
+_DAY_X_RANGE, _DAY_Y_RANGE = (100.0, 130.0), (120.0, 210.0)
+_DAY_MAGNITUDE, _DAY_SIGMA_N, _DAY_RA_OFFSET_DEG = 5.5, 4.0, 4.0
+#: Second key of the day's seed sequence (that of its scenes), beside ``options.seed``.
+_DAY_SEED_KEY = 86400
+_MINUTES_PER_DAY = 1440
 
 
 @dataclasses.dataclass(frozen=True)
@@ -169,7 +180,7 @@ def los_for_time(
     from astropy.time import Time
 
     jd = Time(date_obs, format="isot", scale="utc").jd
-    gmst = 280.46061837 + 360.98564736629 * (jd - 2451545.0)
+    gmst = _GMST_J2000_DEG + _GMST_RATE_DEG_PER_DAY * (jd - _J2000_JD)
     return (gmst + sat_lon + 180.0 + ra_offset_deg) % 360.0, float(dec_deg)
 
 
@@ -276,17 +287,17 @@ def day_sequences(options: PresetOptions = PresetOptions()) -> list[tuple[Sequen
     ``day_HHMM`` (local time).
     """
     step = float(options.step_minutes)
-    if not 0 < step <= 1440:
-        raise ValueError(f"step_minutes must be in (0, 1440], got {step}")
-    rng = np.random.default_rng(np.random.SeedSequence([int(options.seed), 86400]))
-    n = int(math.floor(1440.0 / step + 1e-9))
+    if not 0 < step <= _MINUTES_PER_DAY:
+        raise ValueError(f"step_minutes must be in (0, {_MINUTES_PER_DAY}], got {step}")
+    rng = np.random.default_rng(np.random.SeedSequence([int(options.seed), _DAY_SEED_KEY]))
+    n = int(math.floor(_MINUTES_PER_DAY / step + 1e-9))  # a whole ratio rounded below counts
     scale = 1.0 if options.strength is None else float(options.strength)
     out = []
     for k in range(n):
         local_h = k * step / 60.0
-        x0, y0 = rng.uniform(100.0, 130.0), rng.uniform(120.0, 210.0)
-        spec = _Spec(stars=((x0, y0, 5.5),), sigma_n=4.0, local_time_h=local_h,
-                     ra_offset_deg=float(rng.uniform(-4.0, 4.0)))
+        x0, y0 = rng.uniform(*_DAY_X_RANGE), rng.uniform(*_DAY_Y_RANGE)
+        spec = _Spec(stars=((x0, y0, _DAY_MAGNITUDE),), sigma_n=_DAY_SIGMA_N, local_time_h=local_h,
+                     ra_offset_deg=float(rng.uniform(-_DAY_RA_OFFSET_DEG, _DAY_RA_OFFSET_DEG)))
         hh, mm = divmod(round(k * step), 60)
         date_obs = utc_for_local_time(options.date or DEFAULT_DATE, local_h)
         strength = scale * straylight_strength(local_h)

@@ -52,6 +52,13 @@ __all__ = [
     "simulate_scene",
 ]
 
+#: A wide PSF's stamp reaches this many sigma (and a pixel more), where a Gaussian's tail is
+#: below 1e-11 of its energy.
+STAMP_SIGMAS = 7.0
+#: Where a star with no projection (behind the camera) is rendered, pixels: far off the
+#: detector, so its stamp falls nowhere.
+OFF_DETECTOR_PX = -1e6
+
 #: ``f(ra_deg, dec_deg, date_obs) -> (ra_deg, dec_deg)``: catalogue place to apparent place.
 ApparentFn = Callable[[np.ndarray, np.ndarray, str], tuple[np.ndarray, np.ndarray]]
 
@@ -125,7 +132,8 @@ class SceneConfig:
     psf_sigma : float
         sigma_PSF, pixels (0.3 for GIIRS).
     half_width : int or None
-        Half size of the rendered stamp, pixels; None = max(4, ceil(7 sigma) + 1).
+        Half size of the rendered stamp, pixels; None = max(4, ceil(7 sigma) + 1)
+        (``giirs.psf.STAMP_HALF_WIDTH_PX``, ``STAMP_SIGMAS``).
     sat_lon : float or None
         ``SAT_LON``, degrees east.
     target_hip : int or None
@@ -179,7 +187,7 @@ class SceneConfig:
         """Half size of the rendered stamps, pixels."""
         if self.half_width is not None:
             return int(self.half_width)
-        return max(4, math.ceil(7.0 * self.psf_sigma) + 1)
+        return max(psf.STAMP_HALF_WIDTH_PX, math.ceil(STAMP_SIGMAS * self.psf_sigma) + 1)
 
     def replace(self, **changes: Any) -> SceneConfig:
         """A copy with some fields changed."""
@@ -280,8 +288,8 @@ def _profiles(
     """
     x, y, smear = track.x, track.y, track.smear_x
     finite = np.isfinite(x) & np.isfinite(y)
-    x = np.where(finite, x, -1e6)  # stars behind the camera land far off the detector
-    y = np.where(finite, y, -1e6)
+    x = np.where(finite, x, OFF_DETECTOR_PX)  # stars behind the camera land nowhere
+    y = np.where(finite, y, OFF_DETECTOR_PX)
     extra = int(np.ceil(np.max(np.abs(smear), initial=0.0) / 2.0))
     nx = 2 * (half_width + extra) + 1
     ny = 2 * half_width + 1

@@ -3,7 +3,7 @@
 Single-star subset (IV-B-1): one star per sequence with the initial y from 165.00 to 165.99 in
 steps of 0.01 px, sigma_n from 0 to 10 in steps of 2 and magnitude from 3.5 to 7.0 in steps of
 0.5: 100 x 6 x 8 = 4800 sequences. :func:`single_star_cases` lists the cases (subsample with
-``step`` or ``sample``), :func:`simulate_single_star` renders one in ~25 ms.
+``step`` or ``sample``), :func:`simulate_single_star` renders one.
 
 Initial x: fixed (not drawn) at x0 = 128 - l / 2 with l = V_x C / f of Eq. 9, so the track
 is centred on the frame and far from the shaded corners; along x the pixel phase still sweeps
