@@ -21,10 +21,10 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUME
     os.environ[_var] = "1"
 
 import argparse  # noqa: E402
-import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 
 import numpy as np  # noqa: E402
+from bench_pipeline import median_ms, pin_one_core  # noqa: E402 (this folder)
 from scipy import ndimage  # noqa: E402
 from scipy.linalg.lapack import dposv  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
@@ -40,13 +40,7 @@ from giirs.robust import median  # noqa: E402
 
 def median_us(fn: Callable[[], object], repeat: int) -> float:
     """Median wall time of ``fn()`` over ``repeat`` calls (after one warm-up), microseconds."""
-    fn()
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return 1e6 * float(np.median(times))
+    return 1e3 * median_ms(fn, repeat)
 
 
 def _running_window(frames: np.ndarray, n_s: int) -> np.ndarray:
@@ -146,11 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=101, help="timed calls per figure")
     args = parser.parse_args(argv)
-    try:
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-        pinned = "pinned to one core"
-    except (AttributeError, OSError):
-        pinned = "not pinned"
+    pinned = pin_one_core()
     print(f"bench_kernels: median microseconds ({args.repeat} calls, {pinned}, 1 thread)")
     print(f"{'':96}{'giirs':>9}{'library':>10}{'ratio':>8}{'max diff':>10}")
     for name, ours, theirs, diff in rows(args.repeat):

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
+from fit_checks import assert_at_the_cramer_rao_bound
 
 from giirs import instrument
 from giirs.centroid import center_of_mass, track_com
-from giirs.evaluate import trajectory_crlb
 from giirs.fit import LineFit, PsfFitConfig, fit_track_lsf, fit_track_psf
 from giirs.psf import render_spot
 
@@ -87,23 +87,9 @@ def test_psf_fit_is_exact_on_noiseless_data_with_fixed_pattern(y_phase):
 
 def test_psf_fit_precision_matches_the_cramer_rao_bound():
     x_ref, y0, energy, sigma = 15.2, 5.3, 150.0, 4.0
-    est = []
-    for seed in range(40):
-        cube = _track_cube(x_ref, y0, energy, sigma_n=sigma, seed=seed,
-                           bg=np.full((30, 11), 200.0))
-        fit = fit_track_psf(cube, TIMES, _seed(x_ref, y0), noise_sigma=sigma,
-                            config=PsfFitConfig(fit_background=False))
-        est.append([fit.x0, fit.y0])
-    est = np.array(est)
-    # The bound of the estimator's own model: unknown fixed noise per pixel, free energies.
-    sx, sy, cov = trajectory_crlb(x_ref, y0, TIMES, energy, sigma, quantized=False,
-                                  fixed_noise="unknown", flux="free")
-    bound = np.sqrt(np.diag(cov))[[0, 2]]
-    spread = est.std(axis=0, ddof=1)
-    # 40 samples: the sample std is within about +-25 % of the truth at 2 sigma.
-    assert np.all(spread > 0.75 * bound), (spread, bound)
-    assert np.all(spread < 1.35 * bound), (spread, bound)
-    assert np.all(np.abs(est.mean(axis=0) - [x_ref, y0]) < 3 * bound / np.sqrt(40) + 1e-4)
+    cubes = (_track_cube(x_ref, y0, energy, sigma_n=sigma, seed=seed,
+                         bg=np.full((30, 11), 200.0)) for seed in range(40))
+    assert_at_the_cramer_rao_bound(cubes, TIMES, _seed(x_ref, y0), x_ref, y0, energy, sigma)
 
 
 def test_psf_fit_drops_a_frame_hit_by_a_cosmic_ray():

@@ -10,11 +10,11 @@ pixel-phase bias when its PSF width is right; and, when it is not, what the fit 
 
 import numpy as np
 import pytest
+from fit_checks import assert_at_the_cramer_rao_bound
 
 from giirs import instrument
 from giirs.centroid import com_phase_bias, track_com
-from giirs.evaluate import trajectory_crlb
-from giirs.fit import LineFit, PsfFitConfig, fit_track_psf
+from giirs.fit import LineFit, fit_track_psf
 from giirs.psf import render_spot
 
 TIMES = np.arange(24) / 3.0
@@ -113,20 +113,9 @@ def test_psf_fit_of_supersampled_frames_has_no_pixel_phase_bias(phase):
 def test_psf_fit_of_supersampled_noisy_frames_is_unbiased_at_the_cramer_rao_spread():
     x_ref, y0, energy, sigma_n = 15.2, 5.25, 150.0, 4.0  # y phase 0.25: the COM's worst
     clean = render_track(x_ref, y0, energy, 0.3) + 200.0
-    est = []
-    for seed in range(40):
-        cube = clean + sigma_n * np.random.default_rng(seed).standard_normal(clean.shape)
-        fit = fit_track_psf(cube, TIMES, _seed(x_ref, y0), noise_sigma=sigma_n,
-                            config=PsfFitConfig(fit_background=False))
-        est.append([fit.x0, fit.y0])
-    est = np.array(est)
-    _, _, cov = trajectory_crlb(x_ref, y0, TIMES, energy, sigma_n, quantized=False,
-                                fixed_noise="unknown", flux="free")
-    bound = np.sqrt(np.diag(cov))[[0, 2]]
-    spread = est.std(axis=0, ddof=1)
-    # 40 samples: the sample std is within about +-25 % of the truth at 2 sigma.
-    assert np.all(spread > 0.75 * bound) and np.all(spread < 1.35 * bound), (spread, bound)
-    assert np.all(np.abs(est.mean(axis=0) - [x_ref, y0]) < 3 * bound / np.sqrt(40) + 1e-4)
+    cubes = (clean + sigma_n * np.random.default_rng(seed).standard_normal(clean.shape)
+             for seed in range(40))
+    assert_at_the_cramer_rao_bound(cubes, TIMES, _seed(x_ref, y0), x_ref, y0, energy, sigma_n)
 
 
 @pytest.mark.parametrize("sigma_true", [0.25, 0.35])
