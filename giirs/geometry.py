@@ -32,9 +32,9 @@ def pixel_index(x: Any) -> Any:
     Returns
     -------
     int or ndarray of int
-        A Python int for a scalar, an integer array of the same shape for an array.
+        A Python int for a Python or float64 scalar, integers of the shape of ``x`` else.
     """
-    if np.ndim(x) == 0:
+    if isinstance(x, (float, int)):  # Python and numpy float64 scalars (np.ndim costs more)
         return math.floor(x + 0.5)
     return np.floor(x + 0.5).astype(int)
 

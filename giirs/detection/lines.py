@@ -84,21 +84,23 @@ def detect_lines(
     best = float(integ.flat[flat[0]]) if flat.size else 0.0
     candidates: list[TrackCandidate] = []
     taken: list[tuple[int, int]] = []
+    overlap_y = LINE_OVERLAP_Y_PX  # a local: the overlap test below runs ~10^5 times
     for idx in flat[: BANDS_PER_CANDIDATE * config.max_candidates]:
         value = float(integ.flat[idx])
         if value <= 0 or len(candidates) >= config.max_candidates:
             break
         i, j = np.unravel_index(int(idx), integ.shape)
-        if any(abs(i - a) < n and abs(j - b) < LINE_OVERLAP_Y_PX for a, b in taken):
+        if any(abs(i - a) < n and abs(j - b) < overlap_y for a, b in taken):
             continue  # overlaps a stronger line
         taken.append((int(i), int(j)))
         x_mid = i + (n - 1) / 2.0
         y_mid = j + 0.5  # between the band's two columns
         x_pred, _ = track_positions(x_mid, velocity, y_mid, 0.0, t_ref, times)
         visible = on_axis(x_pred, n_x)
+        rows = pixel_index(x_pred).tolist()
         support = 0
         for k in np.flatnonzero(visible).tolist():
-            a = pixel_index(float(x_pred[k]))
+            a = rows[k]
             window = segmented[k, max(a - SUPPORT_HALF_PX, 0) : a + SUPPORT_HALF_PX + 1, j : j + 2]
             support += bool(window.any())
         nonzero = float(cover[i, j])  # non-zero pixels in the 2-pixel-wide band
