@@ -16,11 +16,15 @@ That last question is asked at two scales, for two decisions, so it has two test
     median of integer counts moves in steps of half a count), and the test is their range.
 :func:`region_level_varies`
     The few dozen pixels of one track's PSF fit, per track: the fit then gives every frame a
-    background offset of its own. Stray light is a glow from one edge of the frame, so the
-    change at a track is not the frame's: a track far from the glow needs no offsets when the
-    frame as a whole brightens. Its sample is small (some 80 pixels a frame, the spot's few
-    among them), so the frame levels are medians and their spread a MAD, which a frame or two
-    with an impulse hit cannot drive.
+    background offset of its own. Stray light is a glow from one edge of the frame and the
+    lens hood shades the corners, so the change at a track need not be the frame's. Its
+    sample is small (some 80 pixels a frame, the spot's few among them), so the frame levels
+    are medians and their spread a MAD, which a frame or two with an impulse hit cannot drive.
+
+On the six sample sequences and a simulated day (``giirs simulate --day``, seed 0: 54 accepted
+tracks) the two answers agree for 53 tracks (8 where both see a change, all under midnight
+stray light); for the corner sample's track, in the shaded corner, the region test asks for
+offsets while the whole detector's level does not change.
 """
 
 from __future__ import annotations
