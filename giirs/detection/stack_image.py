@@ -60,19 +60,11 @@ def normalised_stack(
 
     Parameters
     ----------
-    frames : ndarray, shape (C, N_x, N_y)
-        Raw frames, counts.
-    times : ndarray, shape (C,)
-        Frame times, seconds.
-    velocity : float
-        Drift along +x, pixels per second (Eq. 2).
-    t_ref : float
-        Time the stack refers to, seconds.
+    frames, times, velocity, t_ref, pad
+        Raw frames (counts) and the drift, as for :func:`giirs.fusion.comoving_stack`.
     highpass : int or None
         Size of the box filter taken off the stack (a background that changes in time), or
         None.
-    pad : int
-        Rows added on both sides of the detector (:func:`giirs.fusion.comoving_stack`).
     min_coverage : int
         Rows to which fewer frames contribute are set to 0 in the SNR image.
     pixel_sigma : float
