@@ -53,7 +53,10 @@ def estimate_pixel_noise(frames: np.ndarray, step: int = 3) -> float:
     """Per-pixel temporal noise sigma from two middle frames: 1.4826 MAD(I_a - I_b) / sqrt 2.
 
     The difference removes the fixed noise; the median ignores the few star pixels. Every
-    ``step``-th row and column (about 9,000 pixels) pins sigma to about 1 %.
+    ``step``-th row and column (about 9,000 pixels) pins sigma to about 1 % for float frames.
+    For integer frames the differences are integers, so the MAD is a whole or half count and
+    the estimate moves in steps of 1.4826 / sqrt(2) = 1.05 counts: within one step of the
+    truth, but e.g. 31 % low at sigma_n = 1.5 and 17 % low at 2.5 (tests/test_noise_stats.py).
 
     Parameters
     ----------
