@@ -22,7 +22,7 @@ from giirs import instrument
 from giirs.geometry import pixel_edges, pixel_index
 from giirs.noise_stats import region_level_varies
 from giirs.psf import profile_and_derivative
-from giirs.result import TrajectoryFit, track_positions
+from giirs.result import TrajectoryFit
 from giirs.robust import MAD_TO_SIGMA, median
 
 __all__ = ["LineFit", "fit_track_lsf", "PsfFitConfig", "PsfTrackFit", "fit_track_psf",
@@ -395,8 +395,10 @@ class _TrackModel:
         """Model P (n, K) of the selected frames and its derivatives along x and y."""
         x0, vx, y0, vy = p
         sig = self.config.sigma_psf
-        xc, yc = track_positions(x0, vx, y0, vy, 0.0, self.tt)  # tt: times from t_ref
-        xc, yc = xc[:, None], yc[:, None]
+        # the track (giirs.result.track_positions) on the times from t_ref, written out: this
+        # is the hot loop, and tt is computed once
+        xc = (x0 + vx * self.tt)[:, None]
+        yc = (y0 + vy * self.tt)[:, None]
         px, dpx = profile_and_derivative(xc, vx * self.config.exposure, self.bounds_r, sig)
         py, dpy = profile_and_derivative(yc, 0.0, self.bounds_c, sig)
         n = px.shape[0]
@@ -527,7 +529,7 @@ def _gauss_newton(model: _TrackModel, p: np.ndarray, config: PsfFitConfig
     r = model.residuals(p)
     ss = float(r @ r)
     nfev = 1
-    why = f"Gauss-Newton: {config.max_nfev} evaluations"
+    why = "Gauss-Newton: out of evaluations"
     while nfev < config.max_nfev:
         jac = model.jacobian(p)
         try:

@@ -54,6 +54,8 @@ def pixel_edges(first: Any, count: int) -> np.ndarray:
     ndarray, shape (..., count + 1)
         first - 0.5, first + 0.5, ..., first + count - 0.5, pixels.
     """
+    if isinstance(first, int):  # one row: no broadcasting needed
+        return np.arange(first, first + count + 1) - 0.5
     return np.asarray(first)[..., None] + np.arange(count + 1) - 0.5
 
 
