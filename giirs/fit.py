@@ -19,14 +19,42 @@ from scipy.linalg.lapack import dposv
 from scipy.optimize import least_squares
 
 from giirs import instrument
+from giirs.geometry import pixel_edges, pixel_index
+from giirs.noise_stats import region_level_varies
 from giirs.psf import profile_and_derivative
-from giirs.robust import MAD_TO_SIGMA, mad_sigma, median, row_medians
+from giirs.result import TrajectoryFit
+from giirs.robust import MAD_TO_SIGMA, median
 
-__all__ = ["LineFit", "fit_track_lsf", "PsfFitConfig", "PsfTrackFit", "fit_track_psf"]
+__all__ = ["LineFit", "fit_track_lsf", "PsfFitConfig", "PsfTrackFit", "fit_track_psf",
+           "FIT_ROW_MARGIN_PX", "MIN_LINE_FRAMES"]
+
+#: Fewest frames a line fit (Eq. 13-14) is made from: two points always lie on a line.
+MIN_LINE_FRAMES = 3
+#: The PSF fit's rows reach this many pixels further along x than ``half_width``: the spot is
+#: smeared along x by the drift during the exposure.
+FIT_ROW_MARGIN_PX = 1
+#: Smallest per-pixel noise the PSF fit scales its residuals by, counts.
+MIN_NOISE_SIGMA = 1e-6
+#: A frame is dropped only if its reduced chi-square is also this many times the median
+#: frame's (``PsfFitConfig.outlier_chi2``): a model that is a little off everywhere drops none.
+OUTLIER_OVER_MEDIAN = 4.0
+#: Frames that must be left after dropping the outliers, else none is dropped.
+MIN_FIT_FRAMES = 6
+#: Parameter steps below this (pixels, pixels per second) end the Gauss-Newton iterations
+#: whatever the standard errors.
+MIN_STEP = 1e-6
+#: Times a Gauss-Newton step is halved before the direction is given up.
+MAX_HALVINGS = 6
+#: Relative rise of the sum of squares a step may cause and still count as descent (rounding).
+SS_RISE_TOLERANCE = 1e-12
+#: Relative condition number below which the Gram matrix's singular values are dropped.
+GRAM_RCOND = 1e-10
+#: Tolerances of the Levenberg-Marquardt fallback on the cost and on the parameters.
+LM_FTOL, LM_XTOL = 1e-6, 1e-7
 
 
 @dataclasses.dataclass(frozen=True)
-class LineFit:
+class LineFit(TrajectoryFit):
     """x(t) = x0 + vx (t - t_ref), y(t) = y0 + vy (t - t_ref) fitted to per-frame positions.
 
     Attributes
@@ -41,25 +69,15 @@ class LineFit:
         Root-mean-square of the 2-D residual over the inliers, pixels.
     """
 
-    x0: float
-    vx: float
-    y0: float
-    vy: float
-    t_ref: float
     inliers: np.ndarray
     residual_x: np.ndarray
     residual_y: np.ndarray
     rms: float
 
-    def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Fitted positions at times ``t`` (Eq. 13)."""
-        t = np.asarray(t, dtype=float)
-        return self.x0 + self.vx * (t - self.t_ref), self.y0 + self.vy * (t - self.t_ref)
-
 
 def _line_lstsq(t: np.ndarray, v: np.ndarray) -> tuple[float, float]:
-    """Intercept and slope of the least-squares line v = b + slope t (normal equations in
-    closed form: a tenth of the cost of ``np.linalg.lstsq`` on a dozen points)."""
+    """Intercept and slope of the least-squares line v = b + slope t (the normal equations in
+    closed form: a dozen points do not need ``np.linalg.lstsq``'s general machinery)."""
     t_mean, v_mean = float(t.mean()), float(v.mean())
     dt = t - t_mean
     spread = float(dt @ dt)
@@ -82,7 +100,10 @@ def fit_track_lsf(
     Each axis is fitted separately by linear least squares, as in the paper. Frames whose
     residual exceeds ``clip_sigma`` robust standard deviations (1.4826 MAD, but at least
     ``min_clip_px``) on either axis are rejected and the fit repeated, so that one frame
-    corrupted by a cosmic ray or a neighbouring star does not bend the line.
+    corrupted by a cosmic ray or a neighbouring star does not bend the line. The rejection
+    stops when the inliers no longer change, when fewer than 3 would be left, or after
+    ``max_iter`` fits; the line returned is always the fit of the inliers returned, its
+    residuals and RMS those of that line.
 
     Parameters
     ----------
@@ -92,6 +113,12 @@ def fit_track_lsf(
         Per-frame positions (Eq. 12), pixels; NaN where a frame gave none.
     t_ref : float, optional
         Reference time of the fit; default the mean frame time.
+    clip_sigma : float
+        Rejection threshold, robust standard deviations of the residuals.
+    min_clip_px : float
+        Smallest rejection threshold, pixels (noise-free centres have a tiny MAD).
+    max_iter : int
+        Most fits made (the first on every measured frame).
 
     Returns
     -------
@@ -107,18 +134,21 @@ def fit_track_lsf(
     y = np.asarray(y, dtype=float)
     t_ref = float(np.mean(t)) if t_ref is None else float(t_ref)
     inliers = np.isfinite(x) & np.isfinite(y)
-    if inliers.sum() < 3:
-        raise ValueError(f"line fit needs at least 3 measured frames, got {int(inliers.sum())}")
+    if inliers.sum() < MIN_LINE_FRAMES:
+        raise ValueError(f"line fit needs at least {MIN_LINE_FRAMES} measured frames, got "
+                         f"{int(inliers.sum())}")
     tt = t - t_ref
-    for _ in range(max_iter):
+    measured = inliers.copy()
+    for iteration in range(max_iter):
         bx, ax = _line_lstsq(tt[inliers], x[inliers])
         by, ay = _line_lstsq(tt[inliers], y[inliers])
         rx, ry = x - (bx + ax * tt), y - (by + ay * tt)
+        if iteration == max_iter - 1:
+            break  # no refit left: the fit, its residuals and its inliers stay one set
         sx = max(MAD_TO_SIGMA * median(np.abs(rx[inliers])), min_clip_px / clip_sigma)
         sy = max(MAD_TO_SIGMA * median(np.abs(ry[inliers])), min_clip_px / clip_sigma)
-        keep = np.isfinite(x) & np.isfinite(y)
-        keep &= (np.abs(rx) <= clip_sigma * sx) & (np.abs(ry) <= clip_sigma * sy)
-        if keep.sum() < 3 or np.array_equal(keep, inliers):
+        keep = measured & (np.abs(rx) <= clip_sigma * sx) & (np.abs(ry) <= clip_sigma * sy)
+        if keep.sum() < MIN_LINE_FRAMES or np.array_equal(keep, inliers):
             break
         inliers = keep
     rms = float(np.sqrt(np.mean(rx[inliers] ** 2 + ry[inliers] ** 2)))
@@ -150,7 +180,7 @@ class PsfFitConfig:
         Cap on model evaluations of the optimiser.
     step_tolerance : float
         The Gauss-Newton iterations stop once every parameter's step is below this fraction
-        of its standard error (or below 1e-6 px, 1e-6 px/s): what is left of the error is then
+        of its standard error (or below ``MIN_STEP``): what is left of the error is then
         a few per cent of that fraction, nothing against the noise.
     """
 
@@ -164,7 +194,7 @@ class PsfFitConfig:
 
 
 @dataclasses.dataclass(frozen=True)
-class PsfTrackFit:
+class PsfTrackFit(TrajectoryFit):
     """Result of :func:`fit_track_psf`.
 
     Attributes
@@ -182,13 +212,11 @@ class PsfTrackFit:
         Reduced chi-square of each frame in the fitted region.
     success : bool
     nfev : int
+    message : str
+        How the optimiser ended when not by its Gauss-Newton steps, and a singular covariance
+        ("" when neither happened).
     """
 
-    x0: float
-    vx: float
-    y0: float
-    vy: float
-    t_ref: float
     covariance: np.ndarray
     amplitudes: np.ndarray
     backgrounds: np.ndarray
@@ -196,10 +224,7 @@ class PsfTrackFit:
     chi2_frames: np.ndarray
     success: bool
     nfev: int
-
-    def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        t = np.asarray(t, dtype=float)
-        return self.x0 + self.vx * (t - self.t_ref), self.y0 + self.vy * (t - self.t_ref)
+    message: str = ""
 
     @property
     def flux(self) -> float:
@@ -267,9 +292,10 @@ def fit_track_psf(
     n = cube.shape[0]
     x_init, y_init = init.at(times)
     hw = config.half_width
-    r0 = max(int(np.floor(np.min(x_init) + 0.5)) - hw - 1, origin[0])
-    r1 = min(int(np.floor(np.max(x_init) + 0.5)) + hw + 2, origin[0] + cube.shape[1])
-    yc = int(np.floor(float(np.mean(y_init)) + 0.5))
+    reach_x = hw + FIT_ROW_MARGIN_PX
+    r0 = max(pixel_index(float(np.min(x_init))) - reach_x, origin[0])
+    r1 = min(pixel_index(float(np.max(x_init))) + reach_x + 1, origin[0] + cube.shape[1])
+    yc = pixel_index(float(np.mean(y_init)))
     c0 = max(yc - hw, origin[1])
     c1 = min(yc + hw + 1, origin[1] + cube.shape[2])
     if y_limits is not None:
@@ -285,24 +311,24 @@ def fit_track_psf(
     if saturation is not None:
         pixels &= ~(region >= saturation).any(axis=0)
     region = region.astype(float)
-    noise_sigma = max(float(noise_sigma), 1e-6)
+    noise_sigma = max(float(noise_sigma), MIN_NOISE_SIGMA)
     if config.exposure is None:
         config = dataclasses.replace(config, exposure=1.0 / instrument.FRAME_RATE_HZ)
     if config.fit_background == "auto":
         config = dataclasses.replace(
-            config, fit_background=_background_varies(region, pixels, use, noise_sigma))
+            config, fit_background=region_level_varies(region, pixels, use, noise_sigma))
     model = _TrackModel(region, pixels, r0, c0, times - init.t_ref, config, noise_sigma)
     p = np.array([init.x0, init.vx, init.y0, init.vy], dtype=float)
     nfev, success = 0, False
-    for attempt in range(2):
+    for attempt in range(2):  # the fit, and once more without its outlier frames
         model.select(use)
-        p, p_eval, jac, n_eval, success = _gauss_newton(model, p, config)
+        p, p_eval, jac, n_eval, success, message = _gauss_newton(model, p, config)
         nfev += n_eval
         # Drop frames the model cannot explain (impulse hit, crossing neighbour) and refit once.
         chi2 = model.frame_chi2(p_eval)
         med = median(chi2[use]) if use.any() else np.inf
-        bad = use & (chi2 > config.outlier_chi2) & (chi2 > 4.0 * med)
-        if attempt or not bad.any() or (use & ~bad).sum() < 6:
+        bad = use & (chi2 > config.outlier_chi2) & (chi2 > OUTLIER_OVER_MEDIAN * med)
+        if attempt or not bad.any() or (use & ~bad).sum() < MIN_FIT_FRAMES:
             break
         use = use & ~bad
     r, _, _, _, _, u = model._residual_matrix(p_eval)
@@ -318,32 +344,21 @@ def fit_track_psf(
         cov = np.linalg.inv(jac.T @ jac) * scale
     except np.linalg.LinAlgError:
         cov = np.full((4, 4), np.nan)
+        message = "; ".join(filter(None, [message, "singular Jacobian: no covariance"]))
     x0, vx, y0, vy = (float(v) for v in p)
-    return PsfTrackFit(x0, vx, y0, vy, init.t_ref, cov, amp, bkg, use, chi2, success, int(nfev))
+    return PsfTrackFit(x0, vx, y0, vy, init.t_ref, cov, amp, bkg, use, chi2, success, int(nfev),
+                       message)
 
 
 def _solve(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """Solve the normal equations; a frame whose model vanishes (spot off the region) makes
     the Gram matrix singular, and then the minimum-norm least-squares solution is taken."""
     # Cholesky (LAPACK dposv): the Gram matrix is symmetric positive definite unless singular,
-    # and the bare LAPACK call costs a third of np.linalg.solve on 24 x 24 (2.4 vs 7.8 us).
+    # and the bare LAPACK call spares np.linalg.solve's checks, which dominate at 24 x 24.
     _, solution, info = dposv(gram, rhs)
     if info == 0:
         return solution
-    return np.linalg.lstsq(gram, rhs, rcond=1e-10)[0]
-
-
-def _background_varies(region: np.ndarray, pixels: np.ndarray, frames: np.ndarray,
-                       noise_sigma: float) -> bool:
-    """True when the per-frame median level of the region changes beyond 4 times its noise.
-
-    The median over the region's pixels ignores the few star pixels; its noise is about
-    1.25 sigma / sqrt(K).
-    """
-    values = region.reshape(region.shape[0], -1)[frames]
-    levels = row_medians(values if pixels.all() else values[:, pixels.ravel()])
-    spread = mad_sigma(levels)
-    return bool(spread > 4.0 * 1.25 * noise_sigma / np.sqrt(max(int(pixels.sum()), 1)))
+    return np.linalg.lstsq(gram, rhs, rcond=GRAM_RCOND)[0]
 
 
 class _TrackModel:
@@ -363,8 +378,8 @@ class _TrackModel:
         self.k_used = int(pixels.sum())
         raw = region.reshape(n, -1)
         self.raw = raw if self.weight is None else raw * self.weight
-        self.bounds_r = np.arange(r0, r0 + n_r + 1) - 0.5
-        self.bounds_c = np.arange(c0, c0 + n_c + 1) - 0.5
+        self.bounds_r = pixel_edges(r0, n_r)
+        self.bounds_c = pixel_edges(c0, n_c)
         self.tt_all, self.config, self.noise = tt, config, noise
         self.background = bool(config.fit_background)
         self._cache: tuple | None = None
@@ -380,6 +395,8 @@ class _TrackModel:
         """Model P (n, K) of the selected frames and its derivatives along x and y."""
         x0, vx, y0, vy = p
         sig = self.config.sigma_psf
+        # the track (giirs.result.track_positions) on the times from t_ref, written out: this
+        # is the hot loop, and tt is computed once
         xc = (x0 + vx * self.tt)[:, None]
         yc = (y0 + vy * self.tt)[:, None]
         px, dpx = profile_and_derivative(xc, vx * self.config.exposure, self.bounds_r, sig)
@@ -483,13 +500,12 @@ _PARAM_SCALE = np.array([0.1, 0.05, 0.1, 0.05])
 
 
 def _gauss_newton(model: _TrackModel, p: np.ndarray, config: PsfFitConfig
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, bool]:
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, bool, str]:
     """Minimise the variable-projection residuals over the four trajectory parameters.
 
     Plain Gauss-Newton steps (halved while they raise the sum of squares) from a seed that is
-    already within a fraction of a pixel: 2-4 evaluations of residuals and Jacobian on the
-    simulator's tracks, where ``least_squares(method="lm")`` took 5 residual and 4 Jacobian
-    evaluations plus its own set-up (whole fit 2.1 ms against 1.4 ms per star, same model).
+    already within a fraction of a pixel take 2-4 evaluations of residuals and Jacobian on the
+    simulator's tracks, fewer than ``least_squares(method="lm")`` needs from the same seed.
     The stopping rule is statistical (``config.step_tolerance``); MINPACK's Levenberg-Marquardt
     (``least_squares(method="lm")``) takes over when the steps fail, e.g. from a poor seed.
 
@@ -506,31 +522,39 @@ def _gauss_newton(model: _TrackModel, p: np.ndarray, config: PsfFitConfig
     nfev : int
         Model evaluations.
     success : bool
+    message : str
+        Why the Gauss-Newton steps gave way to Levenberg-Marquardt and how that ended ("" when
+        the steps converged).
     """
     r = model.residuals(p)
     ss = float(r @ r)
     nfev = 1
+    why = "Gauss-Newton: out of evaluations"
     while nfev < config.max_nfev:
         jac = model.jacobian(p)
         try:
             inverse = np.linalg.inv(jac.T @ jac)
         except np.linalg.LinAlgError:
+            why = "Gauss-Newton: singular normal matrix"
             break
         step = -(inverse @ (jac.T @ r))
         std = np.sqrt(np.abs(np.diag(inverse)))
-        if np.all(np.abs(step) <= np.maximum(config.step_tolerance * std, 1e-6)):
-            return p + step, p, jac, nfev, True
-        for _ in range(6):
+        if np.all(np.abs(step) <= np.maximum(config.step_tolerance * std, MIN_STEP)):
+            return p + step, p, jac, nfev, True, ""
+        for _ in range(MAX_HALVINGS):
             trial = p + step
             r_new = model.residuals(trial)
             nfev += 1
             ss_new = float(r_new @ r_new)
-            if ss_new <= ss * (1.0 + 1e-12):
+            if ss_new <= ss * (1.0 + SS_RISE_TOLERANCE):
                 break
             step *= 0.5
         else:
+            why = "Gauss-Newton: no descent"
             break  # no descent along the Gauss-Newton direction
         p, r, ss = trial, r_new, ss_new
     res = least_squares(model.residuals, p, jac=model.jacobian, method="lm",
-                        max_nfev=config.max_nfev, ftol=1e-6, xtol=1e-7, x_scale=_PARAM_SCALE)
-    return res.x, res.x, res.jac, nfev + int(res.nfev), bool(res.success)
+                        max_nfev=config.max_nfev, ftol=LM_FTOL, xtol=LM_XTOL,
+                        x_scale=_PARAM_SCALE)
+    return (res.x, res.x, res.jac, nfev + int(res.nfev), bool(res.success),
+            f"{why}; Levenberg-Marquardt: {res.message}")

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from giirs.geometry import pixel_index
+
 __all__ = ["fuse", "frame_shifts", "comoving_stack"]
 
 
@@ -20,8 +22,9 @@ def fuse(segmented: np.ndarray) -> np.ndarray:
 
 def frame_shifts(times: np.ndarray, velocity: float, t_ref: float) -> np.ndarray:
     """Integer x shift of each frame that brings a star drifting at ``velocity`` px/s back to
-    its position at ``t_ref``: round(velocity * (t_i - t_ref))."""
-    return np.rint(velocity * (np.asarray(times, dtype=float) - t_ref)).astype(int)
+    its position at ``t_ref``: the drift velocity * (t_i - t_ref) rounded as a position is
+    (:func:`giirs.geometry.pixel_index`)."""
+    return pixel_index(velocity * (np.asarray(times, dtype=float) - t_ref))
 
 
 def comoving_stack(
@@ -68,10 +71,11 @@ def comoving_stack(
     """
     n, n_x = frames.shape[:2]
     shifts = frame_shifts(times, velocity, t_ref)
-    # Integer frames are summed exactly in int32 (three times faster than into float32), and
-    # the Eq. 1 mean taken off as C * stack - sum_s c_s shift_s(total), exact while that fits.
+    # Integer frames are summed exactly in int32 (no float32 copy of the cube, no rounding),
+    # and the Eq. 1 mean taken off as C * stack - sum_s c_s shift_s(total), exact while that
+    # fits.
     exact = (frames.dtype.kind in "iu" and frames.dtype.itemsize <= 2
-             and n * n * (1 << 16) < (1 << 31))
+             and n * n * (1 << 16) <= np.iinfo(np.int32).max)
     acc = np.int32 if exact else np.float32
     stack = np.zeros((n_x + 2 * pad, frames.shape[2]), dtype=acc)
     coverage = np.zeros(n_x + 2 * pad, dtype=int)

@@ -7,10 +7,10 @@ import json
 
 import pytest
 
+from giirs.detection import DetectionConfig
 from giirs.fit import PsfFitConfig
 from giirs.pipeline import PipelineConfig
 from giirs.recognition import RecognitionConfig
-from giirs.trajectory import DetectionConfig
 
 CHANGED = PipelineConfig(
     noise_mask="eq1", alpha=2.5, saturation=None,

@@ -28,6 +28,7 @@ import pandas as pd
 from giirs import instrument, projection
 from giirs.catalog.loaders import default_catalog
 from giirs.field import FieldPrediction, double_star_groups, merge_double_candidates, predict_field
+from giirs.geometry import on_detector
 from giirs.recognition import RecognitionConfig, recognise
 from giirs.reproduce import Reproduction
 from giirs.reproduce.table2 import MERGE_PX, constellations, merged_observable
@@ -89,7 +90,7 @@ def _spots(field: FieldPrediction) -> list[tuple[float, float, float, int, set[i
 
 
 def _in_frame(x: float, y: float) -> bool:
-    return -0.5 <= x < instrument.N_X - 0.5 and -0.5 <= y < instrument.N_Y - 0.5
+    return bool(on_detector(x, y))
 
 
 def _evaluate(rec, truth_hips: list[set[int]], target_row: int | None) -> tuple[bool, bool]:
