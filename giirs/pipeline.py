@@ -38,6 +38,7 @@ from giirs.recorder import NullRecorder, Recorder
 from giirs.result import FramePosition, SequenceResult, StarResult, TrajectoryFit
 from giirs.segment import segment, segmentation_thresholds
 from giirs.sequence import Sequence
+from giirs.starsensor.centroiding import CENTROID_METHODS, track_centroids
 from giirs.trajectory import (
     TRACK_MARGIN_PX,
     DetectionConfig,
@@ -78,6 +79,10 @@ class PipelineConfig:
     max_target_distance_px : float
         Without TARGHIP, the detected star nearest TARG_X/TARG_Y is the target only if it lies
         within this distance of the prediction.
+    centroid : str
+        Per-frame centres fed to the line fit and reported as ``frames[*].x_com, y_com``:
+        ``"com"`` is Eq. 12; the chapter's other methods (``giirs.starsensor.centroiding``)
+        replace it.
     detection, psf : DetectionConfig, PsfFitConfig
     recognition : giirs.recognition.RecognitionConfig or None
         Star recognition for sequences with TARGHIP (None: its defaults; the paper's
@@ -92,13 +97,14 @@ class PipelineConfig:
     spot_size_px: float = instrument.SPOT_SIZE_PX
     saturation: float | None = float(instrument.SATURATION_COUNTS)
     max_target_distance_px: float = 25.0
+    centroid: str = "com"
     detection: DetectionConfig = DetectionConfig()
     psf: PsfFitConfig = PsfFitConfig()
     recognition: Any = None
 
     def __post_init__(self) -> None:
         for name, allowed in (("detector", DETECTORS), ("refine", REFINEMENTS),
-                              ("noise_mask", NOISE_MASKS)):
+                              ("noise_mask", NOISE_MASKS), ("centroid", CENTROID_METHODS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
 
@@ -170,7 +176,7 @@ def measure_track(
     evidence = candidate.evidence
     if evidence is not None and (unclipped is not None or denoised is not None
                                  or segmented is not None or config.noise_mask != "eq4"
-                                 or evidence.roi != roi):
+                                 or evidence.roi != roi or config.centroid != "com"):
         evidence = None
     visible = (x_pred >= -0.5) & (x_pred < shape[0] - 0.5)
     if evidence is not None:
@@ -183,7 +189,12 @@ def measure_track(
             masks = exclusion_masks(raw, n_s) if config.noise_mask == "eq4" else global_mask(raw)
             diff = remove_fixed_noise(raw, masks, clip=False)
         clipped = np.maximum(diff, 0.0) if denoised is None else roi.cut(denoised)
-        xc, yc, flux = track_com(clipped, x_pred - roi.r0, y_pred - roi.c0)
+        if config.centroid == "com":
+            xc, yc, flux = track_com(clipped, x_pred - roi.r0, y_pred - roi.c0)
+        else:
+            xc, yc, flux = track_centroids(clipped, x_pred - roi.r0, y_pred - roi.c0,
+                                           method=config.centroid, noise_sigma=noise_sigma,
+                                           pipeline=config, velocity=candidate.velocity)
     xc, yc = xc + roi.r0, yc + roi.c0  # new arrays: the evidence stays untouched
     xc[~visible] = np.nan
     yc[~visible] = np.nan
