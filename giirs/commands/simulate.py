@@ -3,6 +3,7 @@
     giirs simulate PRESET [options]          one preset (see giirs.simulate.presets)
     giirs simulate --day [--step-minutes M]  a day of sequences at local times across 24 h
     giirs simulate --sample-data DIR         (re)create the sample data set deterministically
+    giirs simulate --star-sensor RA DEC ROLL a star sensor's image (chapter Section 2.3)
 """
 
 from __future__ import annotations
@@ -89,7 +90,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "Section IV-A of the paper): drifting stars with the pixel-integrated Gaussian PSF,\n"
         "fixed noise, lens-hood shading, white noise, optional hot pixels, impulse hits and\n"
         "midnight stray light, 12-bit quantisation.\n"
-        "Give exactly one of PRESET, --day or --sample-data DIR.",
+        "Give exactly one of PRESET, --day, --sample-data DIR or --star-sensor RA DEC ROLL.",
         epilog=_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -130,15 +131,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--step-minutes", type=_step, default=30.0, metavar="M",
                    help="--day: minutes of local time between sequences (default 30 = 48 "
                    "sequences)")
+    _add_star_sensor_options(p)
     p.set_defaults(func=run, _parser=p)
 
 
 def _check(args: argparse.Namespace) -> None:
     """Mutually exclusive modes; argparse-style errors (exit code 2)."""
     parser: argparse.ArgumentParser = args._parser
-    modes = [bool(args.preset), bool(args.day), args.sample_data is not None]
+    modes = [bool(args.preset), bool(args.day), args.sample_data is not None,
+             args.star_sensor is not None]
     if sum(modes) != 1:
-        parser.error("give exactly one of PRESET, --day or --sample-data")
+        parser.error("give exactly one of PRESET, --day, --sample-data or --star-sensor")
+    if args.star_sensor is not None:
+        _check_star_sensor(args, parser)
     if args.step_minutes != 30.0 and not args.day:
         parser.error("--step-minutes applies to --day only")
     if args.day and args.count != 1:
@@ -148,6 +153,8 @@ def _check(args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run ``giirs simulate``; returns the exit code."""
     _check(args)
+    if args.star_sensor is not None:
+        return _run_star_sensor(args)
     from giirs.simulate import presets
 
     if args.sample_data is not None:
@@ -164,4 +171,55 @@ def run(args: argparse.Namespace) -> int:
     results = presets.make_preset(name, options)
     paths = presets.write_outputs(results, args.out, args.format, echo=print)
     print(f"{len(paths)} sequence(s) in {args.out}", file=sys.stderr)
+    return 0
+
+
+# -- star-sensor images (chapter Section 2.3, giirs.starsensor) -----------------------------------
+
+#: Names of ``giirs.starsensor.projection.SENSOR_PRESETS`` (kept here: ``--help`` imports no numpy).
+STAR_SENSOR_NAMES: tuple[str, ...] = ("table2.3", "section2.5.3")
+#: Options of the GIIRS presets that a star-sensor image does not take, with their defaults.
+_GIIRS_ONLY = {"magnitude": None, "count": 1, "exposure": None, "strength": None,
+               "hot_pixels": None, "cosmic_rays": None, "format": "fits", "step_minutes": 30.0}
+
+
+def _add_star_sensor_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group(
+        "star-sensor image", "a staring star sensor's image at an attitude (chapter Section 2.3): "
+        "Hipparcos stars of the field, projection with the sensor's distortion, pixel-integrated "
+        "Gaussian PSF, background, white noise (--sigma-n), 8-bit saturation; FITS with a TAN "
+        "WCS and a truth sidecar. --seed, --out, --date and --no-quantize apply.")
+    g.add_argument("--star-sensor", nargs=3, type=_finite, metavar=("RA", "DEC", "ROLL"),
+                   help="attitude alpha_0, delta_0, phi_0 in degrees (Fig. 2.11: 249.2104 "
+                   "-12.0386 13.3845)")
+    g.add_argument("--sensor", choices=STAR_SENSOR_NAMES, default="table2.3",
+                   help="sensor preset (default table2.3: 1024 x 1024, 12 x 12 deg, "
+                   "f = 58.4536 mm)")
+    g.add_argument("--magnitude-limit", type=_finite, metavar="MV",
+                   help="faintest V imaged (default: the sensor's, 6.0)")
+
+
+def _check_star_sensor(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
+    given = [k for k, default in _GIIRS_ONLY.items() if getattr(args, k) != default]
+    if given:
+        parser.error("--star-sensor does not take " + ", ".join(
+            "--" + k.replace("_", "-") for k in given))
+    if not -90.0 <= args.star_sensor[1] <= 90.0:
+        parser.error(f"--star-sensor DEC must be in [-90, 90], got {args.star_sensor[1]:g}")
+
+
+def _run_star_sensor(args: argparse.Namespace) -> int:
+    from giirs.outputs import prepare_output_folder
+    from giirs.starsensor.image import ImageConfig
+    from giirs.starsensor.projection import SENSOR_PRESETS, Attitude
+    from giirs.starsensor.scene import simulate_star_image, write_star_image
+
+    out = prepare_output_folder(args.out)
+    config = ImageConfig(noise_sigma=args.sigma_n or 0.0, quantize=not args.no_quantize)
+    image = simulate_star_image(
+        Attitude(*args.star_sensor), SENSOR_PRESETS[args.sensor], config,
+        magnitude_limit=args.magnitude_limit, seed=args.seed,
+        date_obs=f"{args.date}T00:00:00" if args.date else None)
+    path, truth = write_star_image(image, out)
+    print(f"wrote {path} and {truth.name}: {len(image.truth.stars)} stars")
     return 0
