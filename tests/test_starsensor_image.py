@@ -174,3 +174,25 @@ def test_star_image_for_fig_2_11_attitude(tmp_path):
     back = read_truth(tpath)
     assert back.stars[0].x == stars[0].x and back.stars[0].catalog_id == "HIP 81377"
     assert json.loads(tpath.read_text())["params"]["attitude_deg"]["roll"] == 13.3845
+
+
+def test_positional_noise_and_apparent_places():
+    from giirs.starsensor.scene import simulate_star_image
+
+    cfg = ImageConfig(noise_sigma=0.0, quantize=False, saturation=None)
+    coarse = TABLE_2_3.replace(shape=(512, 512), pixel_size_mm=0.024,
+                               principal_point=(255.5, 255.5))  # the same 12 deg field
+    si = simulate_star_image(FIG_2_11_ATTITUDE, coarse, cfg, positional_sigma=(0.5, 0.2),
+                             magnitude_limit=8.0, seed=2)
+    dx = np.array([s.x[0] for s in si.truth.stars]) - si.truth.params["projected_x"]
+    dy = np.array([s.y[0] for s in si.truth.stars]) - si.truth.params["projected_y"]
+    assert len(dx) > 60
+    assert dx.std() == pytest.approx(0.5, rel=0.25) and dy.std() == pytest.approx(0.2, rel=0.25)
+    # apparent places (aberration ~20 arcsec, 26 years of proper motion; a pixel is 42 arcsec)
+    # move stars by a fraction of a pixel (of 84 arcsec here)
+    at = simulate_star_image(FIG_2_11_ATTITUDE, coarse, cfg, date_obs="2017-04-12T00:00:00")
+    cat = simulate_star_image(FIG_2_11_ATTITUDE, coarse, cfg)
+    shift = np.array([(a.x[0] - c.x[0], a.y[0] - c.y[0])
+                      for a, c in zip(at.truth.stars, cat.truth.stars, strict=True)])
+    size = np.hypot(*shift.T)
+    assert 0.02 < size.min() and size.max() < 0.5

@@ -7,8 +7,9 @@ reaching the 8-bit saturation of 255, binary threshold T = 20 + 5 sigma_N, T' = 
 1000 trials per point, deviation e_p and standard deviation sigma_p (2.37):
 
 * Fig. 2.14: e_p against sigma_N (magnitude 5, as in the chapter's quoted figures);
-* Fig. 2.15: the same after a 3 x 3 neighbourhood average (T from the filtered noise,
-  sigma_N / 3);
+* Fig. 2.15: the same after a 3 x 3 neighbourhood average, T unchanged (the chapter gives no
+  other; with T from the filtered noise, sigma_N / 3, the centroid's gain disappears:
+  ``chapter_point(..., rescale_threshold=True)``);
 * Fig. 2.16: e_p against magnitude at sigma_N = 5;
 * Fig. 2.17: the threshold method's e_p against T' = T + 10 ... T + 60 (sigma_N = 8, M 5).
 
@@ -44,7 +45,7 @@ from giirs.starsensor.image import (
 from giirs.starsensor.preprocess import THRESHOLD_SIGMAS, mean_filter
 
 __all__ = ["SectionedReproduction", "CHAPTER_FINDINGS", "chapter_point", "chapter_crlb",
-           "giirs_comparison",
+           "giirs_cases", "giirs_comparison",
            "run"]
 
 #: The chapter's image side, star position, and the noise of a 3 x 3 mean of white noise.
@@ -54,6 +55,10 @@ MEAN3_NOISE_GAIN: float = 1.0 / 3.0
 #: Rounding to whole counts adds 1/sqrt(12) count of noise; the threshold's sigma includes it,
 #: so that T stays above a noise-free background (and its filtered floating-point copies).
 QUANTISATION_NOISE: float = 1.0 / np.sqrt(12.0)
+#: Smallest e_p drawn on the log axes (noise-free centred stars give 0 to rounding).
+PLOT_FLOOR_PX: float = 5e-4
+#: y phases per (M, sigma_n) cell of the GIIRS comparison with ``--full`` (240 sequences).
+GIIRS_PHASES_FULL: int = 5
 #: The chapter's figures for the threshold method at sigma_N = 8, T' = T + 20, M 5, unfiltered.
 CHAPTER_E_P: float = 0.023
 CHAPTER_SIGMA_P: float = 0.012
@@ -72,9 +77,14 @@ LABELS: dict[str, str] = {"com": "centroid (2.29)", "square": "square-weighted (
 
 @dataclasses.dataclass
 class SectionedReproduction(Reproduction):
-    """A :class:`Reproduction` with further tables, each written as ``<name>_<key>.csv``."""
+    """A :class:`Reproduction` with further tables, each written as ``<name>_<key>.csv``.
+
+    ``sections[key] = (title, table)`` are printed; ``data[key]``, when given, is what the CSV
+    of that section holds instead (e.g. every e_p, sigma_p and failure count of a sweep).
+    """
 
     sections: dict[str, tuple[str, pd.DataFrame]] = dataclasses.field(default_factory=dict)
+    data: dict[str, pd.DataFrame] = dataclasses.field(default_factory=dict)
 
     def to_markdown(self) -> str:
         text = super().to_markdown()
@@ -86,7 +96,7 @@ class SectionedReproduction(Reproduction):
         paths = super().write(out_dir)
         for key, (_, table) in self.sections.items():
             path = Path(out_dir) / f"{self.name}_{key}.csv"
-            table.to_csv(path)
+            self.data.get(key, table).to_csv(path)
             paths.append(path)
         return paths
 
@@ -94,7 +104,7 @@ class SectionedReproduction(Reproduction):
 def chapter_point(
     *, trials: int, magnitude: float, noise: float, offset: float = 20.0,
     filtered: bool = False, random_position: bool = False, methods=CENTROID_METHODS,
-    seed: int | list[int] = 0,
+    seed: int | list[int] = 0, rescale_threshold: bool = False,
 ) -> dict[str, tuple[float, float, int]]:
     """One point of the chapter's experiment: e_p, sigma_p (2.37) and failures per method.
 
@@ -107,7 +117,9 @@ def chapter_point(
     offset : float
         T' - T of the threshold method, counts.
     filtered : bool
-        3 x 3 neighbourhood average before centroiding.
+        3 x 3 neighbourhood average before centroiding (T stays 20 + 5 sigma_N).
+    rescale_threshold : bool
+        With ``filtered``, T = 20 + 5 sigma_N / 3, from the filtered image's noise.
     random_position : bool
         Star at (10, 10) plus a uniform sub-pixel offset in each axis (else exactly (10, 10)).
     methods : iterable of str
@@ -126,7 +138,8 @@ def chapter_point(
     sigma = float(np.hypot(noise, QUANTISATION_NOISE))
     if filtered:
         images = np.stack([mean_filter(im) for im in images])
-        sigma *= MEAN3_NOISE_GAIN
+        if rescale_threshold:
+            sigma *= MEAN3_NOISE_GAIN
     threshold = CHAPTER_BACKGROUND + THRESHOLD_SIGMAS * sigma
     out = {}
     for m in methods:
@@ -286,7 +299,8 @@ def _run_giirs(job: _GiirsCase) -> dict:
     return job()
 
 
-def _pool_map(fn, items: list, workers: int) -> list:
+def pool_map(fn, items: list, workers: int) -> list:
+    """``[fn(i) for i in items]``, over ``workers`` processes (in order) when there are 8+."""
     if workers <= 1 or len(items) < 8:
         return [fn(i) for i in items]
     with concurrent.futures.ProcessPoolExecutor(max_workers=workers) as pool:
@@ -304,7 +318,7 @@ def giirs_comparison(cases: list, *, workers: int = 1) -> tuple[pd.DataFrame, pd
     by_noise : DataFrame
         The line fit's eps_o per method (rows) and sigma_n (columns).
     """
-    results = _pool_map(_run_giirs, [_GiirsCase(c) for c in cases], workers)
+    results = pool_map(_run_giirs, [_GiirsCase(c) for c in cases], workers)
     sig = np.array([c.sigma_n for c in cases])
     rows, by_noise = {}, {}
     for name in (*CENTROID_METHODS, "default"):
@@ -333,11 +347,12 @@ def giirs_comparison(cases: list, *, workers: int = 1) -> tuple[pd.DataFrame, pd
     return summary, noise
 
 
-def _giirs_cases(full: bool, seed: int) -> list:
+def giirs_cases(per_cell: int, seed: int) -> list:
+    """``per_cell`` random y phases of every (M, sigma_n) cell of the single-star grid (IV-B-1),
+    with the grid's own seeds (those of Tables 6 and 7)."""
     from giirs.simulate import single_star_cases
     from giirs.simulate.subsets import PAPER_MAGNITUDES, PAPER_SIGMAS
 
-    per_cell = 5 if full else 1
     cases = single_star_cases(PAPER_MAGNITUDES, PAPER_SIGMAS, seed=seed)
     rng = np.random.default_rng([seed, 2143])
     keep = set()
@@ -370,7 +385,7 @@ def run(
     trials = trials or (1000 if full else 100)
     workers = workers if workers is not None else (2 if full else 1)
     points = _points(trials, full, seed)
-    results = _pool_map(_run_point, points, workers)
+    results = pool_map(_run_point, points, workers)
     sweeps = _sweep_tables(points, results)
     noise = sweeps["noise"]
     at8 = {p: noise.loc[(p, 8.0)] for p in ("random", "centred")}
@@ -410,7 +425,7 @@ def run(
     sections = {
         "noise": ("Fig. 2.14: e_p (px) against sigma_N, M 5, T' = T + 20",
                   _display(noise, "sigma_N", lambda v: f"{v:g}")),
-        "noise_filtered": ("Fig. 2.15: the same after the 3 x 3 mean (T = 20 + 5 sigma_N / 3)",
+        "noise_filtered": ("Fig. 2.15: the same after the 3 x 3 mean (T unchanged)",
                            _display(filt, "sigma_N", lambda v: f"{v:g}")),
         "magnitude": ("Fig. 2.16: e_p (px) against magnitude, sigma_N = 5",
                       _display(mag, "magnitude", lambda v: f"{v:g}")),
@@ -419,7 +434,7 @@ def run(
     }
     n_giirs = 0
     if giirs:
-        cases = _giirs_cases(full, seed)
+        cases = giirs_cases(GIIRS_PHASES_FULL if full else 1, seed)
         n_giirs = len(cases)
         summary, by_noise = giirs_comparison(cases, workers=workers)
         sections["giirs"] = (f"The methods on {n_giirs} GIIRS sequences (per-frame centres and "
@@ -431,7 +446,7 @@ def run(
         "centred 5.5 Mv star peaks at 255 (background 20); images quantised and clipped at 255. "
         "Methods on the whole 20 x 20 image; gauss1d uses the peak's row and column above T; "
         "psf2d fits x, y, energy, background and sigma, leaving saturated pixels out. "
-        "Failures (no centre) are in the CSV columns '<method> failed'."
+        "The CSV files of the sweeps hold e_p, sigma_p and failures (no centre) per method."
         + (f" GIIRS: {n_giirs} single-star sequences (giirs.simulate, M 3.5-7, sigma_n 0-10, "
            "random y phases), PipelineConfig(refine='lsf', centroid=METHOD) for the methods and "
            "PipelineConfig() for 'our default'; eps over all frames where the star is reported."
@@ -440,7 +455,7 @@ def run(
     figures = _plot(sweeps, Path(out_dir)) if out_dir is not None else {}
     return SectionedReproduction("chapter-centroids",
                                  "Chapter 2.4.3: centroiding methods (Figs. 2.14-2.17)", table,
-                                 notes, figures, sections)
+                                 notes, figures, sections, sweeps)
 
 
 def _plot(sweeps: dict[str, pd.DataFrame], out: Path) -> dict[str, Path]:
@@ -462,11 +477,14 @@ def _plot(sweeps: dict[str, pd.DataFrame], out: Path) -> dict[str, Path]:
             sub = df.xs(placement, level=0)
             for m in CENTROID_METHODS:
                 if f"{m} e_p" in sub:
-                    ax.plot(sub.index, sub[f"{m} e_p"], style, ms=3, color=colors[m],
+                    e = sub[f"{m} e_p"].to_numpy(float)
+                    ax.plot(sub.index, np.where(e > PLOT_FLOOR_PX, e, np.nan), style, ms=3,
+                            color=colors[m],
                             label=f"{LABELS[m]}" if placement == "random" else None)
         ax.set_xlabel(xlabel)
         ax.set_ylabel("e_p (px)")
         ax.set_yscale("log")
+        ax.set_ylim(bottom=PLOT_FLOOR_PX)
     axes[0, 0].legend(fontsize=7)
     fig.suptitle("Chapter 2.4.3 reproduced: solid = random sub-pixel position, "
                  "dotted = star on (10, 10)", fontsize=9)

@@ -18,7 +18,8 @@ noisy samplings per step (the chapter's laboratory takes 100); plus
 * a fill factor of 50 % (photosensitive middle half of each pixel in x), Section 2.5.1 (1);
 * GIIRS: ``giirs.starsensor.giirs_scurve.calibrate_giirs`` on simulated sequences (seeds apart
   from the evaluation's), then the paper's COM + LSF (``PipelineConfig.paper()``) with and
-  without the correction of its y on independent single-star sequences (Table 6's grid).
+  without the correction of its y on independent single-star sequences (random y phases of
+  Table 6's grid, with its seeds).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import numpy as np
 import pandas as pd
 
 from giirs.reproduce import Reproduction
-from giirs.reproduce.chapter_centroids import SectionedReproduction, _giirs_cases, _pool_map
+from giirs.reproduce.chapter_centroids import SectionedReproduction, giirs_cases, pool_map
 from giirs.starsensor.centroiding import CentroidConfig, centroid
 from giirs.starsensor.image import (
     CHAPTER_PSF_SIGMA,
@@ -60,6 +61,10 @@ STEPS: int = 21
 #: Image side and the pixel the star crosses (far from the edges for a 0 Mv spot of radius ~4).
 IMAGE_SIZE: int = 24
 START_PX: float = 12.0
+#: GIIRS with ``--full``: y phases per calibration cell, and evaluation phases per (M, sigma_n)
+#: cell (480 sequences; the tables' whole grid is Tables 6 and 7's to run).
+CALIBRATION_PHASES_FULL: int = 40
+EVALUATION_PHASES_FULL: int = 10
 #: A centred 5.5 Mv star peaks at the saturation (no background here).
 ZERO_POINT: float = zero_point_for_peak(CHAPTER_SATURATION, CHAPTER_SATURATING_MAGNITUDE,
                                         CHAPTER_PSF_SIGMA)
@@ -156,7 +161,7 @@ def giirs_evaluation(cases: list, calibration: ScurveCalibration, *, workers: in
     """
     from giirs.starsensor.giirs_scurve import correct_paper_track, flux_magnitude
 
-    results = _pool_map(_run_paper_case, [_PaperCase(c) for c in cases], workers)
+    results = pool_map(_run_paper_case, [_PaperCase(c) for c in cases], workers)
     rows = []
     for case, r in zip(cases, results, strict=True):
         reported = np.isfinite(r["lsf"][:, 0])
@@ -215,8 +220,8 @@ def run(
     ----------
     full : bool
         100 samplings per step (the chapter's laboratory); the GIIRS calibration with 40 y
-        phases per cell and the evaluation on the whole single-star grid (4800 sequences).
-        Default: 10 samplings; 8 phases per cell; one random y phase per (M, sigma_n) cell.
+        phases per cell and the evaluation on 10 random y phases per (M, sigma_n) cell (480
+        sequences). Default: 10 samplings; 8 phases per cell; 1 phase per cell (48).
     seed, out_dir, progress
         As the other reproductions (``progress`` unused).
     repeats : int, optional
@@ -297,9 +302,9 @@ def run(
     if giirs:
         from giirs.starsensor.giirs_scurve import calibrate_giirs
 
-        phases = 40 if full else 8
+        phases = CALIBRATION_PHASES_FULL if full else 8
         calibration = calibrate_giirs(phases=phases, seed=seed, workers=workers)
-        cases = _all_cases(seed) if full else _giirs_cases(full, seed)
+        cases = giirs_cases(EVALUATION_PHASES_FULL if full else 1, seed)
         by_noise, by_mag, giirs_samples = giirs_evaluation(cases, calibration, workers=workers)
         sections["giirs_noise"] = ("GIIRS: the paper's COM + LSF with the S-curve removed from "
                                    "its y, against sigma_n", by_noise)
@@ -326,12 +331,6 @@ def run(
     return SectionedReproduction("chapter-scurve",
                                  "Chapter 2.5: pixel-frequency error calibration", table, notes,
                                  figures, sections)
-
-
-def _all_cases(seed: int) -> list:
-    from giirs.simulate import single_star_cases
-
-    return single_star_cases(seed=seed)
 
 
 def _plot(curves: dict, noisy: tuple, giirs_samples: dict | None, out: Path) -> dict[str, Path]:

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from giirs.outputs import atomic_write, safe_name
+from giirs.projection import radec_to_unit
 from giirs.starsensor.image import (
     STAMP_HALF_WIDTH_SIGMAS,
     ImageConfig,
@@ -116,8 +117,6 @@ def field_stars(
         ra, dec = apparent_radec(sub, date_obs, None)
     else:
         ra, dec = sub.ra, sub.dec
-    from giirs.projection import radec_to_unit
-
     x, y = distort(*project(sensor_vectors(radec_to_unit(ra, dec), attitude.matrix()), sensor),
                    sensor)
     on = (np.isfinite(x) & (x >= -0.5 - half) & (x < sensor.shape[0] - 0.5 + half)
