@@ -127,6 +127,7 @@ def _parabola_vertex(values: np.ndarray, ok: np.ndarray, peak: np.ndarray) -> np
 
 
 def _gauss1d(f: np.ndarray, threshold: np.ndarray, background: np.ndarray) -> np.ndarray:
+    """(2.34)-(2.36) along the brightest pixel's row (for x) and column (for y)."""
     n, h, w = f.shape
     above = np.where(f > threshold[:, None, None], f, -np.inf)
     flat = np.argmax(above.reshape(n, -1), axis=1)
@@ -141,6 +142,8 @@ def _gauss1d(f: np.ndarray, threshold: np.ndarray, background: np.ndarray) -> np
 
 def _psf_model(p: np.ndarray, shape: tuple[int, int], smear: float, fixed_sigma: float | None
                ) -> tuple[np.ndarray, ...]:
+    """x and y pixel profiles of the spot of parameters ``p`` and their derivatives in the
+    centre (``giirs.psf.profile_and_derivative``), and the sigma used."""
     x0, y0, energy, bg = p[:4]
     sigma = fixed_sigma if fixed_sigma is not None else p[4]
     bx = np.arange(shape[0] + 1) - 0.5

@@ -7,7 +7,8 @@ Gaussian of sigma 0.3 px). Along x the spot drifts 0.43 px per frame and the lin
 most of it. This module calibrates the chapter's sine model (2.41, ``giirs.starsensor.scurve``)
 for both axes the way the chapter's laboratory does, but on simulated sequences: stars at known
 sub-pixel phases (``giirs.simulate``), measured by the pipeline itself, one calibration cell per
-magnitude and noise level, and corrects measured centres of mass with it.
+magnitude and noise level, and corrects the paper's COM + LSF with it (y: the line's y, which
+keeps the sequence's one phase; x: optionally each frame's centre of mass).
 
 The noise matters as well as the PSF: Eq. 5 clips the denoised frames at 0, and the clipped
 noise in the 3 x 3 region pulls the centre of mass further towards the region's central pixel,

@@ -146,6 +146,7 @@ class Distortion:
 
     @property
     def is_zero(self) -> bool:
+        """No distortion at all (the linear model)."""
         return not any(dataclasses.astuple(self))
 
     def offsets(self, xbar: np.ndarray, ybar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
