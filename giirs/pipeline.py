@@ -49,6 +49,7 @@ from giirs.recorder import NullRecorder, Recorder
 from giirs.result import FramePosition, SequenceResult, StarResult
 from giirs.segment import PAPER_ALPHA, segment, segmentation_thresholds
 from giirs.sequence import Sequence
+from giirs.starsensor.centroiding import CENTROID_METHODS, track_centroids
 from giirs.tracks import TrackCandidate, roi_for_track
 
 __all__ = ["PipelineConfig", "process", "StarMeasurement", "measure_track", "psf_seed"]
@@ -89,6 +90,10 @@ class PipelineConfig:
     max_target_distance_px : float
         Without TARGHIP, the detected star nearest TARG_X/TARG_Y is the target only if it lies
         within this distance of the prediction.
+    centroid : str
+        Per-frame centres fed to the line fit and reported as ``frames[*].x_com, y_com``:
+        ``"com"`` is Eq. 12; the chapter's other methods (``giirs.starsensor.centroiding``)
+        replace it.
     detection, psf : DetectionConfig, PsfFitConfig
     recognition : giirs.recognition.RecognitionConfig or None
         Star recognition for sequences with TARGHIP (None: its defaults; the paper's
@@ -103,13 +108,14 @@ class PipelineConfig:
     spot_size_px: float = instrument.SPOT_SIZE_PX
     saturation: float | None = float(instrument.SATURATION_COUNTS)
     max_target_distance_px: float = 25.0
+    centroid: str = "com"
     detection: DetectionConfig = DetectionConfig()
     psf: PsfFitConfig = PsfFitConfig()
     recognition: Any = None
 
     def __post_init__(self) -> None:
         for name, allowed in (("detector", DETECTORS), ("refine", REFINEMENTS),
-                              ("noise_mask", NOISE_MASKS)):
+                              ("noise_mask", NOISE_MASKS), ("centroid", CENTROID_METHODS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
 
@@ -222,7 +228,7 @@ def measure_track(
     evidence = candidate.evidence
     if evidence is not None and (unclipped is not None or denoised is not None
                                  or segmented is not None or config.noise_mask != "eq4"
-                                 or evidence.roi != roi):
+                                 or evidence.roi != roi or config.centroid != "com"):
         evidence = None
     visible = on_detector(x_pred, y_pred, shape)
     if evidence is not None:
@@ -235,7 +241,12 @@ def measure_track(
             masks = exclusion_masks(raw, n_s) if config.noise_mask == "eq4" else global_mask(raw)
             diff = remove_fixed_noise(raw, masks, clip=False)
         clipped = np.maximum(diff, 0.0) if denoised is None else roi.cut(denoised)
-        xc, yc, flux = track_com(clipped, x_pred - roi.r0, y_pred - roi.c0)
+        if config.centroid == "com":
+            xc, yc, flux = track_com(clipped, x_pred - roi.r0, y_pred - roi.c0)
+        else:
+            xc, yc, flux = track_centroids(clipped, x_pred - roi.r0, y_pred - roi.c0,
+                                           method=config.centroid, noise_sigma=noise_sigma,
+                                           pipeline=config, velocity=candidate.velocity)
     xc, yc = xc + roi.r0, yc + roi.c0  # new arrays: the evidence stays untouched
     xc[~visible] = np.nan
     yc[~visible] = np.nan
