@@ -156,6 +156,40 @@ def test_com_error_without_noise_is_the_pixel_phase_bias(table6, out_dir) -> Non
     assert t.loc["Ours (PSF fit) eps_y", "sigma_n = 0"] < bias / 10
 
 
+def test_scurve_correction_removes_most_of_the_pixel_phase_bias(table6, out_dir) -> None:
+    t = table6.table
+    records = [r for r in run_cases(table6_sample(False, 0, **TABLE6_SAMPLE).cases,
+                                    methods=CENTROID_METHODS, progress=False,
+                                    cache_dir=cache_dir_for(out_dir))
+               if r.key["sigma_n"] == 0]
+    y = np.concatenate([r.true_xy[:, 1] for r in records])
+    d = y - np.floor(y + 0.5)
+    bias = _com_phase_bias(d)
+    # The calibration is a sine of the *measured* phase (2.41), fitted by least squares: on a
+    # noiseless spot it leaves bias(d) - A sin(2 pi (d + bias(d))), computed here with the
+    # continuous least-squares amplitude of that sine over all phases.
+    grid = np.linspace(-0.5, 0.5, 20001)[:-1]
+    b = _com_phase_bias(grid)
+    basis = np.sin(2 * np.pi * (grid + b))
+    amplitude = float(basis @ b / (basis @ basis))
+    left = float(np.mean(np.abs(bias - amplitude * np.sin(2 * np.pi * (d + bias)))))
+    after = t.loc["Paper's method + S-curve eps_y", "sigma_n = 0"]
+    before = t.loc["Paper's method (COM + LSF) eps_y (ours)", "sigma_n = 0"]
+    assert left < float(np.mean(np.abs(bias))) / 4  # the model's own promise
+    # Eight calibration phases per cell and the rounding to whole counts move the fitted
+    # amplitude by a few per cent of 0.055 px: 0.003 px of slack around what the model leaves.
+    assert after == pytest.approx(left, abs=0.003)
+    assert after < before / 3
+    # With noise the correction still takes off the bias without adding scatter of its own.
+    for s in SIGMAS:
+        col = f"sigma_n = {s:g}"
+        assert (t.loc["Paper's method + S-curve eps_y", col]
+                < t.loc["Paper's method (COM + LSF) eps_y (ours)", col]), col
+    # x is left as the paper's method has it (the correction is of y only).
+    assert (t.loc["Paper's method + S-curve eps_x"]
+            == t.loc["Paper's method (COM + LSF) eps_x (ours)"]).all()
+
+
 def test_table7_and_fig15(out_dir, table6, tmp_path) -> None:
     r = load("table7")(out_dir=out_dir, progress=False, **TABLE6_SAMPLE)
     assert list(r.table.columns) == ["mag = 5.0", "mag = 6.5"]

@@ -128,6 +128,10 @@ class Sweep:
         How the numbers are computed; the sample's description and the seed come first.
     figures : callable, optional
         ``figures(table, out_dir)`` -> {name: path}, drawn when there is an output folder.
+    estimates : callable, optional
+        ``estimates(records, sample, full=, seed=, out_dir=, workers=)`` -> records with more
+        estimators derived from the evaluated ones (e.g. the S-curve corrected paper's method
+        of Tables 6 and 7), applied before the table is made.
     """
 
     name: str
@@ -137,6 +141,7 @@ class Sweep:
     table: Callable[[Sequence[SceneRecord]], pd.DataFrame]
     notes: str
     figures: Callable[[pd.DataFrame, Path], dict[str, Path]] | None = None
+    estimates: Callable[..., list[SceneRecord]] | None = None
 
     def run(self, *, full: bool = False, seed: int = 0, out_dir: Path | None = None,
             progress: bool = True, workers: int | None = None, **options: Any) -> Reproduction:
@@ -160,6 +165,9 @@ class Sweep:
         sample = self.sample(full, seed, **options)
         records = run_sweep(sample.cases, self.methods, out_dir=out_dir, progress=progress,
                             workers=workers)
+        if self.estimates is not None:
+            records = self.estimates(records, sample, full=full, seed=seed, out_dir=out_dir,
+                                     workers=workers)
         table = self.table(records)
         figures = {}
         if self.figures is not None and out_dir is not None:

@@ -10,6 +10,8 @@ eps_y likewise, eps_o the mean Euclidean error (DESIGN.md section 4). Estimators
 * Ours -- the trajectory-constrained PSF fit of ``PipelineConfig()``;
 * COM on our tracks -- Eq. 12 at our detector's tracks (available where the paper's detector
   misses, e.g. at sigma_n = 0);
+* Paper's method + S-curve -- its COM + LSF with the calibrated pixel-phase (S-curve) error of
+  y removed (chapter Section 2.5; :mod:`giirs.reproduce.scurve_estimates`);
 * CRLB -- the Cramer-Rao bound of the same PSF, energy, noise and exposure
   (``giirs.evaluate.trajectory_crlb``) on all frames: E|e| of an efficient unbiased estimator.
 """
@@ -20,12 +22,15 @@ import functools
 
 import numpy as np
 
+from giirs.reproduce.common import ESTIMATORS, SceneRecord, cache_dir_for
+from giirs.reproduce.scurve_estimates import ESTIMATOR as SCURVE
+from giirs.reproduce.scurve_estimates import add_scurve_estimates, scurve_calibration
 from giirs.reproduce.sweep import GroupedTable, Sample, Sweep, random_phases
 from giirs.reproduce.tables import centroid_rows
 from giirs.simulate.subsets import PAPER_MAGNITUDES, PAPER_SIGMAS, PAPER_Y_FRACS, single_star_cases
 
 __all__ = ["PAPER_TABLE6", "CENTROID_METHODS", "CENTROID_NOTES", "SWEEP", "centroid_cases",
-           "sample", "run"]
+           "centroid_table_rows", "with_scurve", "sample", "run"]
 
 #: Pipelines the centroiding tables run (GPI gives no centroid of the target).
 CENTROID_METHODS: tuple[str, ...] = ("paper", "ours")
@@ -48,8 +53,28 @@ CENTROID_NOTES: str = (
     "track with the simulated per-frame energy (Eq. 19 x shading, known), sigma_n and 1/12 "
     "count^2 of rounding, each pixel's fixed noise unknown (giirs.evaluate.trajectory_crlb "
     "defaults); eps_x = sqrt(2/pi) sigma_x, eps_o = E|e| of the 2-D Gaussian, "
-    "averaged over all frames."
+    "averaged over all frames. 'Paper's method + S-curve': its COM + LSF with the pixel-phase "
+    "error of y removed by the chapter's sine model (2.41), calibrated per (M, sigma_n) on "
+    "simulated sequences of other seeds (giirs.starsensor.giirs_scurve; 8 y phases per cell, "
+    "40 with --full), with the catalogue magnitude and sigma_n."
 )
+
+#: The estimators of Tables 6 and 7: every evaluated one, the S-curve corrected paper's method
+#: beside the paper's.
+TABLE_ESTIMATORS: tuple[str, ...] = ("com", "lsf", SCURVE, "psf", "com_ours")
+assert set(ESTIMATORS) <= set(TABLE_ESTIMATORS)
+centroid_table_rows = functools.partial(centroid_rows, estimators=TABLE_ESTIMATORS)
+
+
+def with_scurve(records: list[SceneRecord], sample: Sample, *, full: bool, seed: int,
+                out_dir, workers: int | None) -> list[SceneRecord]:
+    """The records with the S-curve corrected paper's method (``Sweep.estimates`` hook)."""
+    magnitudes = {float(c.magnitude) for c in sample.cases}
+    sigmas = {float(c.sigma_n) for c in sample.cases}
+    calibration = scurve_calibration(
+        magnitudes, sigmas, full=full, seed=seed, workers=workers,
+        cache_dir=None if out_dir is None else cache_dir_for(out_dir))
+    return add_scurve_estimates(records, calibration)
 
 
 #: Second seed word of the draw of the y phases: a stream of its own, apart from the cases'.
@@ -106,8 +131,10 @@ SWEEP = Sweep(
     title="Table 6: centroiding error vs sigma_n (pixels)",
     sample=sample,
     methods=CENTROID_METHODS,
-    table=GroupedTable("sigma_n", "sigma_n = {:g}", centroid_rows, PAPER_SIGMAS, PAPER_TABLE6),
+    table=GroupedTable("sigma_n", "sigma_n = {:g}", centroid_table_rows, PAPER_SIGMAS,
+                       PAPER_TABLE6),
     notes=CENTROID_NOTES,
+    estimates=with_scurve,
 )
 #: Reproduce Table 6 (:meth:`Sweep.run`; options of :func:`centroid_sample`).
 run = SWEEP.run

@@ -9,8 +9,13 @@ from __future__ import annotations
 import functools
 
 from giirs.reproduce.sweep import GroupedTable, Sweep
-from giirs.reproduce.table6 import CENTROID_METHODS, CENTROID_NOTES, centroid_sample
-from giirs.reproduce.tables import centroid_rows
+from giirs.reproduce.table6 import (
+    CENTROID_METHODS,
+    CENTROID_NOTES,
+    centroid_sample,
+    centroid_table_rows,
+    with_scurve,
+)
 from giirs.simulate.subsets import PAPER_MAGNITUDES
 
 __all__ = ["PAPER_TABLE7", "SWEEP", "sample", "run"]
@@ -36,9 +41,10 @@ SWEEP = Sweep(
     title="Table 7: centroiding error vs magnitude (pixels)",
     sample=sample,
     methods=CENTROID_METHODS,
-    table=GroupedTable("magnitude", "mag = {:.1f}", centroid_rows, PAPER_MAGNITUDES,
+    table=GroupedTable("magnitude", "mag = {:.1f}", centroid_table_rows, PAPER_MAGNITUDES,
                        PAPER_TABLE7),
     notes=CENTROID_NOTES,
+    estimates=with_scurve,
 )
 #: Reproduce Table 7 (:meth:`Sweep.run`; options of
 #: :func:`giirs.reproduce.table6.centroid_sample`).

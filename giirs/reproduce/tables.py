@@ -50,6 +50,7 @@ METHOD_LABELS: dict[str, str] = {
     "lsf": "Paper's method (COM + LSF)",
     "psf": "Ours (PSF fit)",
     "com_ours": "COM on our tracks",
+    "lsf_scurve": "Paper's method + S-curve",
 }
 #: Metrics of the detection and centroiding tables.
 DETECTION_METRICS: tuple[str, ...] = ("eps_p", "eps_r")
