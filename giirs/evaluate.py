@@ -19,6 +19,7 @@ each frame.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -27,7 +28,7 @@ from scipy.special import ellipe
 from giirs import instrument
 from giirs.geometry import pixel_edges, pixel_index
 from giirs.psf import STAMP_HALF_WIDTH_PX, profile_and_derivative
-from giirs.result import track_positions
+from giirs.result import StarResult, track_positions
 
 __all__ = [
     "DetectionCounts",
@@ -35,6 +36,7 @@ __all__ = [
     "count_detections",
     "CentroidErrors",
     "centroid_errors",
+    "nearest_star",
     "expected_norm",
     "trajectory_crlb",
     "crlb_errors",
@@ -134,6 +136,35 @@ def centroid_errors(estimated: np.ndarray, true: np.ndarray) -> CentroidErrors:
         return CentroidErrors(np.nan, np.nan, np.nan, 0)
     return CentroidErrors(float(np.mean(np.abs(d[:, 0]))), float(np.mean(np.abs(d[:, 1]))),
                           float(np.mean(np.hypot(d[:, 0], d[:, 1]))), int(len(d)))
+
+
+def nearest_star(stars: Sequence[StarResult], true_xy: np.ndarray,
+                 radius: float = MATCH_RADIUS_PX) -> StarResult | None:
+    """The reported star that is a simulated star: the nearest to its true track.
+
+    Parameters
+    ----------
+    stars : sequence of StarResult
+        The stars of a result record.
+    true_xy : ndarray, shape (C, 2)
+        The true (x, y) of the simulated star in every frame, pixels.
+    radius : float
+        The match radius of the protocol, pixels.
+
+    Returns
+    -------
+    StarResult or None
+        The star whose median distance to the true position, over the frames it reports, is
+        smallest and at most ``radius`` (on a tie the later star); None if there is none.
+    """
+    best, best_d = None, radius
+    for star in stars:
+        d = np.array([np.hypot(f.x - true_xy[f.i, 0], f.y - true_xy[f.i, 1])
+                      for f in star.frames], dtype=float)
+        d = d[np.isfinite(d)]
+        if d.size and float(np.median(d)) <= best_d:
+            best, best_d = star, float(np.median(d))
+    return best
 
 
 def expected_norm(sx: np.ndarray, sy: np.ndarray) -> np.ndarray:

@@ -25,13 +25,13 @@ fit's errors against the truth (DESIGN.md section 4), with our default pipeline 
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from giirs.parallel import parallel_map
 from giirs.reproduce import Reproduction, markdown_table
 from giirs.starsensor.centroiding import CENTROID_METHODS, CentroidConfig, centroid, e_p_sigma_p
 from giirs.starsensor.image import (
@@ -299,14 +299,6 @@ def _run_giirs(job: _GiirsCase) -> dict:
     return job()
 
 
-def pool_map(fn, items: list, workers: int) -> list:
-    """``[fn(i) for i in items]``, over ``workers`` processes (in order) when there are 8+."""
-    if workers <= 1 or len(items) < 8:
-        return [fn(i) for i in items]
-    with concurrent.futures.ProcessPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(fn, items, chunksize=2))
-
-
 def giirs_comparison(cases: list, *, workers: int = 1) -> tuple[pd.DataFrame, pd.DataFrame]:
     """The centroid methods on GIIRS sequences.
 
@@ -318,7 +310,7 @@ def giirs_comparison(cases: list, *, workers: int = 1) -> tuple[pd.DataFrame, pd
     by_noise : DataFrame
         The line fit's eps_o per method (rows) and sigma_n (columns).
     """
-    results = pool_map(_run_giirs, [_GiirsCase(c) for c in cases], workers)
+    results = parallel_map(_run_giirs, [_GiirsCase(c) for c in cases], workers=workers)
     sig = np.array([c.sigma_n for c in cases])
     rows, by_noise = {}, {}
     for name in (*CENTROID_METHODS, "default"):
@@ -385,7 +377,7 @@ def run(
     trials = trials or (1000 if full else 100)
     workers = workers if workers is not None else (2 if full else 1)
     points = _points(trials, full, seed)
-    results = pool_map(_run_point, points, workers)
+    results = parallel_map(_run_point, points, workers=workers)
     sweeps = _sweep_tables(points, results)
     noise = sweeps["noise"]
     at8 = {p: noise.loc[(p, 8.0)] for p in ("random", "centred")}

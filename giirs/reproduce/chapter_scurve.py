@@ -30,8 +30,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from giirs.parallel import parallel_map
 from giirs.reproduce import Reproduction
-from giirs.reproduce.chapter_centroids import SectionedReproduction, giirs_cases, pool_map
+from giirs.reproduce.chapter_centroids import SectionedReproduction, giirs_cases
 from giirs.starsensor.centroiding import CentroidConfig, centroid
 from giirs.starsensor.image import (
     CHAPTER_PSF_SIGMA,
@@ -125,11 +126,11 @@ class _PaperCase:
     def __call__(self) -> dict:
         from giirs.pipeline import PipelineConfig, process
         from giirs.simulate import simulate_single_star
-        from giirs.starsensor.giirs_scurve import _matched_star
+        from giirs.starsensor.giirs_scurve import matched_star
 
         sequence, truth = simulate_single_star(self.case)
         result = process(sequence, PipelineConfig.paper())
-        star = _matched_star(result, truth)
+        star = matched_star(result, truth)
         n = len(truth.times)
         out = {"times": np.asarray(truth.times), "com": np.full((n, 2), np.nan),
                "lsf": np.full((n, 2), np.nan),
@@ -161,7 +162,7 @@ def giirs_evaluation(cases: list, calibration: ScurveCalibration, *, workers: in
     """
     from giirs.starsensor.giirs_scurve import correct_paper_track, flux_magnitude
 
-    results = pool_map(_run_paper_case, [_PaperCase(c) for c in cases], workers)
+    results = parallel_map(_run_paper_case, [_PaperCase(c) for c in cases], workers=workers)
     rows = []
     for case, r in zip(cases, results, strict=True):
         reported = np.isfinite(r["lsf"][:, 0])

@@ -35,20 +35,18 @@ simulate it once. The tables are made from the records in :mod:`giirs.reproduce.
 
 from __future__ import annotations
 
-import concurrent.futures
-import contextlib
 import dataclasses
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from giirs import instrument
-from giirs.evaluate import trajectory_crlb
+from giirs.evaluate import nearest_star, trajectory_crlb
 from giirs.geometry import on_detector
 from giirs.gpi import GpiConfig, detect_gpi
+from giirs.parallel import parallel_map
 from giirs.pipeline import PipelineConfig, process
 from giirs.reproduce import cache
 from giirs.result import SequenceResult
@@ -64,7 +62,6 @@ __all__ = [
     "evaluate_scene",
     "evaluate_case",
     "run_cases",
-    "run_parallel",
     "cache_dir_for",
 ]
 
@@ -72,8 +69,6 @@ __all__ = [
 DETECTION_METHODS: tuple[str, ...] = ("gpi", "gpi_seg", "paper", "ours")
 #: Per-frame position estimators of the target star.
 ESTIMATORS: tuple[str, ...] = ("com", "lsf", "psf", "com_ours")
-#: A reported star is the target when its median distance to the true track is below this.
-TARGET_MATCH_PX: float = 1.5
 #: Cases at or above which :func:`run_cases` uses two processes by default.
 PARALLEL_MIN_CASES: int = 200
 
@@ -186,18 +181,6 @@ def _star_arrays(star, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
     return fit, com
 
 
-def _match_target(result: SequenceResult, true_xy: np.ndarray):
-    """The reported star nearest the true track (median over its frames), or None."""
-    best, best_d = None, TARGET_MATCH_PX
-    for star in result.stars:
-        fit, _ = _star_arrays(star, len(true_xy))
-        d = np.hypot(*(fit - true_xy).T)
-        d = d[np.isfinite(d)]
-        if d.size and float(np.median(d)) <= best_d:
-            best, best_d = star, float(np.median(d))
-    return best
-
-
 def _crlb(truth: Truth, sigma_n: float) -> np.ndarray:
     """(C, 2) CRLB standard deviations of the target's x and y at each frame."""
     star = truth.stars[0]
@@ -257,7 +240,7 @@ def evaluate_scene(
         status[method] = result.status
         n_stars[method] = len(result.stars)
         detections[method] = _frame_detections(result, n)
-        star = _match_target(result, true_xy) if has_target else None
+        star = nearest_star(result.stars, true_xy) if has_target else None
         if star is None:
             continue
         fit, com = _star_arrays(star, n)
@@ -276,32 +259,6 @@ def evaluate_case(case: SingleStarCase, methods: tuple[str, ...] = DETECTION_MET
     sequence, truth = simulate_single_star(case)
     key = dataclasses.asdict(case)
     return evaluate_scene(sequence, truth, sigma_n=case.sigma_n, methods=methods, key=key)
-
-
-def run_parallel(
-    fn: Callable,
-    items: Sequence,
-    *,
-    progress: bool = True,
-    workers: int | None = None,
-    desc: str = "cases",
-) -> list:
-    """``[fn(item) for item in items]``, over ``workers`` processes when there are many.
-
-    ``fn`` must be a picklable module-level callable. Results come back in item order, so they
-    do not depend on the number of workers. Default workers: 2 for >= 200 items, else 1.
-    """
-    items = list(items)
-    if workers is None:
-        workers = 2 if len(items) >= PARALLEL_MIN_CASES else 1
-    with contextlib.ExitStack() as stack:
-        if workers <= 1:
-            results = map(fn, items)
-        else:
-            pool = stack.enter_context(concurrent.futures.ProcessPoolExecutor(workers))
-            results = pool.map(fn, items, chunksize=4)
-        return list(tqdm(results, total=len(items), desc=desc, disable=not progress,
-                         leave=False))
 
 
 cache.source_hash(RECORD_VERSION)  # at import: the hash of the code this process runs
@@ -359,7 +316,7 @@ def run_cases(
     keys = [_case_key(dataclasses.asdict(c)) for c in cases]
     todo = [c for c, k in zip(cases, keys, strict=True)
             if k not in known or not _covers(known[k], methods)]
-    new = run_parallel(_CaseJob(methods), todo, progress=progress, workers=workers)
+    new = parallel_map(_CaseJob(methods), todo, progress=progress, workers=workers)
     for rec in new:
         known[_case_key(rec.key)] = rec
     if path is not None and new:

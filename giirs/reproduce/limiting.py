@@ -27,8 +27,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from giirs.parallel import parallel_map
 from giirs.reproduce import Reproduction, markdown_table
-from giirs.reproduce.common import SceneRecord, evaluate_scene, run_parallel
+from giirs.reproduce.common import SceneRecord, evaluate_scene
 from giirs.reproduce.sweep import random_phases, run_sweep
 from giirs.reproduce.tables import detection_counts, group_records
 from giirs.sequence import Sequence
@@ -206,7 +207,7 @@ def run(
     hard = [HardCase(k, 6.0, 1000 * seed + i) for k in HARD_KINDS for i in range(n_hard)]
     hard += [HardCase(k, s, 1000 * seed + i, straylight=st) for k, s, st in EMPTY_KINDS
              for i in range(n_hard)]
-    hard_records = run_parallel(evaluate_hard_case, hard, progress=progress, workers=workers,
+    hard_records = parallel_map(evaluate_hard_case, hard, progress=progress, workers=workers,
                                 desc="hard cases")
     hard_table = _hard_table(hard_records)
     lim_rows = {}

@@ -29,7 +29,8 @@ from giirs.reproduce.sweep import GroupedTable, Sample, Sweep, random_phases
 from giirs.reproduce.tables import centroid_rows
 from giirs.simulate.subsets import PAPER_MAGNITUDES, PAPER_SIGMAS, PAPER_Y_FRACS, single_star_cases
 
-__all__ = ["PAPER_TABLE6", "CENTROID_METHODS", "CENTROID_NOTES", "SWEEP", "centroid_cases",
+__all__ = ["PAPER_TABLE6", "CENTROID_METHODS", "CENTROID_NOTES", "SCURVE_NOTES", "SWEEP",
+           "centroid_cases",
            "centroid_table_rows", "with_scurve", "sample", "run"]
 
 #: Pipelines the centroiding tables run (GPI gives no centroid of the target).
@@ -53,10 +54,14 @@ CENTROID_NOTES: str = (
     "track with the simulated per-frame energy (Eq. 19 x shading, known), sigma_n and 1/12 "
     "count^2 of rounding, each pixel's fixed noise unknown (giirs.evaluate.trajectory_crlb "
     "defaults); eps_x = sqrt(2/pi) sigma_x, eps_o = E|e| of the 2-D Gaussian, "
-    "averaged over all frames. 'Paper's method + S-curve': its COM + LSF with the pixel-phase "
-    "error of y removed by the chapter's sine model (2.41), calibrated per (M, sigma_n) on "
-    "simulated sequences of other seeds (giirs.starsensor.giirs_scurve; 8 y phases per cell, "
-    "40 with --full), with the catalogue magnitude and sigma_n."
+    "averaged over all frames."
+)
+#: What the S-curve rows of Tables 6 and 7 are.
+SCURVE_NOTES: str = (
+    "'Paper's method + S-curve': its COM + LSF with the pixel-phase error of y removed by the "
+    "chapter's sine model (2.41), calibrated per (M, sigma_n) on simulated sequences of other "
+    "seeds (giirs.starsensor.giirs_scurve; 8 y phases per cell, 40 with --full), with the "
+    "catalogue magnitude and sigma_n."
 )
 
 #: The estimators of Tables 6 and 7: every evaluated one, the S-curve corrected paper's method
@@ -133,7 +138,7 @@ SWEEP = Sweep(
     methods=CENTROID_METHODS,
     table=GroupedTable("sigma_n", "sigma_n = {:g}", centroid_table_rows, PAPER_SIGMAS,
                        PAPER_TABLE6),
-    notes=CENTROID_NOTES,
+    notes=f"{CENTROID_NOTES} {SCURVE_NOTES}",
     estimates=with_scurve,
 )
 #: Reproduce Table 6 (:meth:`Sweep.run`; options of :func:`centroid_sample`).

@@ -12,6 +12,7 @@ from giirs.reproduce.sweep import GroupedTable, Sweep
 from giirs.reproduce.table6 import (
     CENTROID_METHODS,
     CENTROID_NOTES,
+    SCURVE_NOTES,
     centroid_sample,
     centroid_table_rows,
     with_scurve,
@@ -43,7 +44,7 @@ SWEEP = Sweep(
     methods=CENTROID_METHODS,
     table=GroupedTable("magnitude", "mag = {:.1f}", centroid_table_rows, PAPER_MAGNITUDES,
                        PAPER_TABLE7),
-    notes=CENTROID_NOTES,
+    notes=f"{CENTROID_NOTES} {SCURVE_NOTES}",
     estimates=with_scurve,
 )
 #: Reproduce Table 7 (:meth:`Sweep.run`; options of

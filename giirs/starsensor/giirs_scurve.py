@@ -23,7 +23,6 @@ arithmetic), at a sixth of the cost.
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import datetime as _dt
 from collections.abc import Sequence
@@ -31,7 +30,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from giirs import instrument
+from giirs.evaluate import nearest_star
 from giirs.fit import LineFit, fit_track_lsf
+from giirs.parallel import parallel_map
 from giirs.starsensor.scurve import ScurveCalibration, fit_sine, pixel_phase
 from giirs.truth import Truth
 
@@ -47,20 +48,12 @@ __all__ = [
 #: Added to the base seed of the calibration's cases, so that they never share noise with the
 #: tables' cases (whose seeds are the base seed itself).
 CALIBRATION_SEED_OFFSET: int = 7919
-#: A reported star is the simulated one when its median distance to the true track is below
-#: this (the evaluation protocol's detection radius, DESIGN.md section 4).
-MATCH_PX: float = 1.5
 
 
-def _matched_star(result, truth: Truth):
-    """The reported star nearest the truth's first star (median over its frames), or None."""
+def matched_star(result, truth: Truth):
+    """The reported star that is the truth's first star (:func:`giirs.evaluate.nearest_star`)."""
     star = truth.stars[0]
-    best, best_d = None, MATCH_PX
-    for s in result.stars:
-        d = [np.hypot(f.x - star.x[f.i], f.y - star.y[f.i]) for f in s.frames]
-        if d and float(np.median(d)) <= best_d:
-            best, best_d = s, float(np.median(d))
-    return best
+    return nearest_star(result.stars, np.stack([star.x, star.y], axis=1))
 
 
 def _truth_at(truth: Truth, t: float) -> tuple[float, float]:
@@ -104,20 +97,13 @@ def target_errors(case) -> CaseErrors:
     from giirs.simulate import simulate_single_star
 
     sequence, truth = simulate_single_star(case)
-    star = _matched_star(process(sequence, PipelineConfig(refine="lsf")), truth)
+    star = matched_star(process(sequence, PipelineConfig(refine="lsf")), truth)
     if star is None:
         return CaseErrors(np.zeros((0, 4)), float("nan"), float("nan"))
     rows = np.array([(f.x_com, f.y_com, truth.stars[0].x[f.i], truth.stars[0].y[f.i])
                      for f in star.frames if f.x_com is not None and f.y_com is not None],
                     dtype=float).reshape(-1, 4)
     return CaseErrors(rows, float(star.fit.y0), _truth_at(truth, star.fit.t_ref)[1])
-
-
-def _map(fn, items: list, workers: int) -> list:
-    if workers <= 1:
-        return [fn(item) for item in items]
-    with concurrent.futures.ProcessPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(fn, items, chunksize=8))
 
 
 def calibrate_giirs(
@@ -163,7 +149,7 @@ def calibrate_giirs(
     cases = [SingleStarCase(index=(a * len(sigs) + b) * phases + k, magnitude=m, sigma_n=s,
                             y_frac=(k + 0.5) / phases, seed=seed + CALIBRATION_SEED_OFFSET)
              for a, m in enumerate(mags) for b, s in enumerate(sigs) for k in range(phases)]
-    measured = _map(target_errors, cases, workers)
+    measured = parallel_map(target_errors, cases, workers=workers)
     fits: dict[str, list[list]] = {"x": [], "y": []}
     for a in range(len(mags)):
         rows_x, rows_y = [], []
