@@ -17,7 +17,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 RUNNERS = ("giirs.pipeline", "giirs.batch")
 #: The giirs modules allowed to import viz, inside a function only.
-VIZ_CALLERS = ("giirs/batch.py", "giirs/commands/")
+VIZ_CALLERS = ("giirs/batch/", "giirs/commands/")
 
 
 def _imports(path: Path) -> list[tuple[str, bool]]:

@@ -352,6 +352,7 @@ def test_a_batch_goes_past_every_bad_file(tmp_path, bad_folder, capsys):
                      "--workers", "1", "--no-progress"])
     assert code == 1  # documented: 1 when any file was invalid
     table = pd.read_csv(out / "results.csv", keep_default_na=False)
+    table = table.drop_duplicates("file")  # one row per star: two_stars has two
     assert len(table) == len(expected)
     status = {Path(f).name: s for f, s in zip(table["file"], table["status"], strict=True)}
     assert status == expected

@@ -159,6 +159,9 @@ class RerunRecorder:
         ``full`` only: the result to store instead of the one ``end()`` receives, for a
         sequence run again to be recorded (the pipeline is deterministic, but the record of
         the run the batch reports is the one to keep).
+    name : str, optional
+        The file's name without ``.rrd`` and the recording id, one safe path component (a
+        batch gives each input its own, ``giirs.batch.names``); default: the SEQID made safe.
 
     Attributes
     ----------
@@ -174,7 +177,7 @@ class RerunRecorder:
     """
 
     def __init__(self, out_dir: str | os.PathLike[str], policy: str = "full", *,
-                 blueprint: bool = True, result: Any = None) -> None:
+                 blueprint: bool = True, result: Any = None, name: str | None = None) -> None:
         if policy not in _WRITING:
             raise ValueError(f"policy must be one of {', '.join(_WRITING)}; got {policy!r}")
         if result is not None and policy != "full":
@@ -186,6 +189,7 @@ class RerunRecorder:
         self.path: Path | None = None
         self.wants_full = False
         self._stored_result = result
+        self._name = None if name is None else safe_name(name)
         self._reset()
 
     def _reset(self) -> None:
@@ -265,6 +269,11 @@ class RerunRecorder:
         """Identifier of the current sequence (``"sequence"`` when unknown)."""
         return str(getattr(self._seq, "seq_id", None) or "sequence")
 
+    @property
+    def name(self) -> str:
+        """The recording's file name without ``.rrd`` (also its recording id)."""
+        return self._name if self._name is not None else safe_name(self.seq_id)
+
     def _write_summary(self, record: dict[str, Any], features: dict[str, Any]) -> Path:
         """A summary-only file: properties, log and summary, encoded at once, no stream."""
         chunks = property_chunks(self.seq_id, self._props)
@@ -273,10 +282,10 @@ class RerunRecorder:
             chunks.append(log)
         chunks += summary_chunks(record, features, self.policy)
         prepare_folder(self.out_dir)
-        tmp, final = tmp_path_for(self.out_dir, self.seq_id), final_path_for(self.out_dir,
-                                                                             self.seq_id)
+        tmp, final = tmp_path_for(self.out_dir, self.name), final_path_for(self.out_dir,
+                                                                           self.name)
         try:
-            write_rrd(tmp, chunks, application_id=APPLICATION_ID, recording_id=self.seq_id)
+            write_rrd(tmp, chunks, application_id=APPLICATION_ID, recording_id=self.name)
             os.replace(tmp, final)
         finally:
             tmp.unlink(missing_ok=True)
@@ -287,8 +296,8 @@ class RerunRecorder:
         from viz.blueprint import default_blueprint
 
         prepare_folder(self.out_dir)
-        self._tmp = tmp_path_for(self.out_dir, self.seq_id)
-        rec = rr.RecordingStream(APPLICATION_ID, recording_id=self.seq_id)
+        self._tmp = tmp_path_for(self.out_dir, self.name)
+        rec = rr.RecordingStream(APPLICATION_ID, recording_id=self.name)
         rec.set_log_time_enabled(False)  # deterministic content, smaller files
         target = getattr(self._seq, "target_xy", None)
         target = None if target is None else (float(target[0]), float(target[1]))
@@ -304,12 +313,13 @@ class RerunRecorder:
         assert self._writer is not None and self._tmp is not None
         self._writer.rec.flush()
         self._writer.rec.disconnect()
-        final = final_path_for(self.out_dir, self.seq_id)
+        final = final_path_for(self.out_dir, self.name)
         os.replace(self._tmp, final)
         return final
 
 
-def make_recorder(policy: str, out_dir: str | os.PathLike[str], *, result: Any = None) -> Any:
+def make_recorder(policy: str, out_dir: str | os.PathLike[str], *, result: Any = None,
+                  name: str | None = None) -> Any:
     """The recorder for a policy: what ``giirs process --record POLICY`` makes per sequence.
 
     Parameters
@@ -321,6 +331,8 @@ def make_recorder(policy: str, out_dir: str | os.PathLike[str], *, result: Any =
     result : giirs.result.SequenceResult or dict, optional
         For ``full``: the result to store instead of the one the run ends with (the second
         run of a ``failures`` sequence keeps the first run's record).
+    name : str, optional
+        File name without ``.rrd`` (default: the SEQID made safe); see :class:`RerunRecorder`.
 
     Returns
     -------
@@ -339,4 +351,4 @@ def make_recorder(policy: str, out_dir: str | os.PathLike[str], *, result: Any =
     if policy not in POLICIES:
         raise ValueError(f"unknown recording policy {policy!r}; choose one of "
                          f"{', '.join(POLICIES)}")
-    return RerunRecorder(out_dir, policy, result=result)
+    return RerunRecorder(out_dir, policy, result=result, name=name)

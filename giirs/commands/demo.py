@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from giirs.commands.options import add_command, add_out_option
-from giirs.commands.process import add_pipeline_options, config_for, print_summary
+from giirs.commands.process import add_pipeline_options, config_for, print_report
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from giirs.batch import find_sequences, process_files
+    from giirs.batch import find_sequences, run_batch, sequence_view
     from giirs.outputs import prepare_output_folder
     from giirs.result import SequenceResult
     from giirs.truth import TruthError, read_truth
@@ -43,8 +43,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"no sequences in {args.data}: simulating the sample data set", file=sys.stderr)
         write_sample_data(args.data)
         paths = find_sequences([args.data])
-    table = process_files(paths, args.out, config_for(args.method), record=args.record,
-                          workers=args.workers, progress=not args.no_progress)
+    report = run_batch(paths, args.out, config_for(args.method), record=args.record,
+                       workers=args.workers, progress=not args.no_progress, force=True)
+    table = sequence_view(report.table[report.table["run"] == report.run])
     errors = []
     for _, row in table.iterrows():
         err = np.nan
@@ -53,18 +54,18 @@ def run(args: argparse.Namespace) -> int:
         except (TruthError, FileNotFoundError, OSError):
             truth = None
         if truth is not None and row["status"] == "ok" and truth.stars:
-            result = SequenceResult.read(Path(args.out) / f"{row['sequence']}.result.json")
+            result = SequenceResult.read(Path(args.out) / f"{row['name']}.result.json")
             star = result.target_star
             err = min(_mean_error(star, t) for t in truth.stars)
         errors.append(err)
     table["error_px"] = errors
-    print_summary(table)
+    print_report(report, table)
     print("centroid error of the target against the truth (mean over frames, px):")
     for _, row in table.iterrows():
         err = "-" if np.isnan(row["error_px"]) else f"{row['error_px']:.4f} px"
         print(f"  {row['sequence'] or row['file']:24s} {row['status']:14s} error {err}")
     print(f"results and recordings in {args.out}/", file=sys.stderr)
-    return 1 if table["status"].isin(["invalid", "error"]).any() else 0
+    return 1 if report.failures else 0
 
 
 def _mean_error(star, truth_star) -> float:
