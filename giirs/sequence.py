@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from giirs import instrument
+from giirs import fits_cube, instrument
 from giirs.contract import (
     FIELD_KEYS,
     HEADER_KEYS,
@@ -288,32 +288,47 @@ def _declared_shape(header: Any, where: str) -> tuple[int, ...]:
     return tuple(naxis)
 
 
+def _image_hdu(hdul: Any) -> tuple[int, tuple[int, ...]] | None:
+    """Index and declared shape (C order) of the first 3-D image, plain or tile-compressed."""
+    from astropy.io import fits
+
+    for index, hdu in enumerate(hdul):
+        header = hdu.header
+        if isinstance(hdu, fits.BinTableHDU) and fits_cube.is_compressed(header):
+            if header.get("ZNAXIS", 0) == 3:
+                return index, fits_cube.compressed_shape(header)
+        elif isinstance(hdu, (fits.PrimaryHDU, fits.ImageHDU)) and header.get("NAXIS", 0) == 3:
+            return index, _declared_shape(header, "")
+    return None
+
+
 def _read_fits(path: Path) -> Sequence:
     from astropy.io import fits
 
     where = str(path)
     try:
-        with fits.open(path, memmap=False) as hdul:
-            image_hdu = None
-            for hdu in hdul:
-                if isinstance(hdu, (fits.PrimaryHDU, fits.ImageHDU, fits.CompImageHDU)) and (
-                    hdu.header.get("NAXIS", 0) == 3
-                ):
-                    image_hdu = hdu
-                    break
-            if image_hdu is None:
+        # Compressed images as their tile tables: giirs.fits_cube decodes them (or says that
+        # astropy must), and a plain cube is memory-mapped there.
+        with fits.open(path, memmap=False, disable_image_compression=True) as hdul:
+            try:
+                found = _image_hdu(hdul)
+            except (KeyError, TypeError, ValueError) as exc:
+                raise SequenceError(f"{where}: image header has no usable NAXISn ({exc})") \
+                    from exc
+            if found is None:
                 shapes = [getattr(h, "shape", None) for h in hdul]
                 raise SequenceError(
                     f"{where}: no 3-D image HDU holding the frame cube (HDUs: {shapes})"
                 )
+            index, declared = found
             # The declared size, before the data is read or decompressed.
-            declared = _declared_shape(image_hdu.header, where)
             check_cube_shape(declared, where)
-            # np.array, not np.asarray: handing out the HDU's own decoded array measured
-            # slower over repeated reads than this copy
-            frames = np.array(image_hdu.data)
+            frames = fits_cube.read_cube(path, hdul, index, declared)
+            if frames is None:
+                frames = _astropy_cube(path, hdul, index)
+            image_header = hdul[index].header
             hdr = dict(hdul[0].header)
-            hdr.update({k: v for k, v in image_hdu.header.items() if k in HEADER_KEYS})
+            hdr.update({k: v for k, v in image_header.items() if k in HEADER_KEYS})
             times = None
             if "TIMES" in hdul:
                 rows = hdul["TIMES"].header.get("NAXIS2")
@@ -333,6 +348,16 @@ def _read_fits(path: Path) -> Sequence:
     if frames.dtype.byteorder not in ("=", "|"):
         frames = frames.astype(frames.dtype.newbyteorder("="))
     return _from_header(frames, hdr, times, path)
+
+
+def _astropy_cube(path: Path, hdul: Any, index: int) -> np.ndarray:
+    """The cube as astropy's own reader gives it (files giirs.fits_cube leaves to it)."""
+    from astropy.io import fits
+
+    if not fits_cube.is_compressed(hdul[index].header):
+        return np.array(hdul[index].data)
+    with fits.open(path, memmap=False) as full:  # the same HDUs, decompressing this time
+        return np.array(full[index].data)
 
 
 def write_sequence(
