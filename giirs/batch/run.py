@@ -43,8 +43,9 @@ __all__ = ["BatchReport", "OutputNameWarning", "config_digest", "default_chunk",
 #: Largest number of files per task: ~0.4 s of work at ~25 ms a file, against a few ms per
 #: task for the engine and its table part (benchmarks/bench_batch.py measures the overhead).
 MAX_CHUNK = 16
-#: Tasks per worker aimed at when there are few files, so the workers share them evenly.
-TASKS_PER_WORKER = 4
+#: Tasks per worker aimed at when there are few files: a run ends when its slowest worker's
+#: last task does, so small tasks keep the others from idling (about half a task per worker).
+TASKS_PER_WORKER = 16
 #: Times a task may lose its worker before it is split into one task per file, and a single
 #: file before it is given up as an ``error``.
 MAX_WORKER_DEATHS = 2
@@ -97,6 +98,9 @@ class BatchReport:
         Sum of the files' own times in the workers (read to written).
     task_seconds : float
         Sum of the tasks' times in the workers (files and table parts).
+    start_seconds, merge_seconds : float
+        Of ``wall_seconds``: before the first task was handed out (inputs, clean-up, resume,
+        engine) and merging the table (a run's fixed costs, the rest scales with its files).
     retried : int
         Tasks run again after their worker died.
     table : pandas.DataFrame or None
@@ -116,6 +120,8 @@ class BatchReport:
     wall_seconds: float = 0.0
     file_seconds: float = 0.0
     task_seconds: float = 0.0
+    start_seconds: float = 0.0
+    merge_seconds: float = 0.0
     retried: int = 0
     table: pd.DataFrame | None = None
 
@@ -232,6 +238,7 @@ def run_batch(
     next_index = len(queue)
     rows: list[dict[str, Any]] = []
     last_merge = time.monotonic()
+    report.start_seconds = time.perf_counter() - started
     try:
         for item, outcome in engine.run(queue):
             if isinstance(outcome, TaskReport):
@@ -250,13 +257,17 @@ def run_batch(
                     _give_up(report, item, outcome, rows)
                 report.retried += 1
             if out is not None and time.monotonic() - last_merge > MERGE_INTERVAL_S:
+                t0 = time.perf_counter()
                 results.merge(out)
+                report.merge_seconds += time.perf_counter() - t0
                 last_merge = time.monotonic()
     finally:
         bar.close()
         engine.close()
     if out is not None:
+        t0 = time.perf_counter()
         report.table = results.merge(out)
+        report.merge_seconds += time.perf_counter() - t0
     else:
         report.table = pd.DataFrame(rows, columns=results.SCHEMA.names)
     report.wall_seconds = time.perf_counter() - started

@@ -1,0 +1,290 @@
+"""Batch throughput end to end: workers, engines, the per-file stages and the recording goals.
+
+Run: ``.venv/bin/python benchmarks/bench_batch.py [--days 2] [--reps 3] [--quick]``
+
+Everything is measured in one run, the modes taking turns in every repetition (the machine
+may be shared: compare ratios of the same run, medians over repetitions, and the load printed
+beside them):
+
+1. **Workers and engines** over simulated days (``giirs simulate --day``: 48 sequences a
+   day, stray light 22:00-02:00, RICE FITS with one tile per frame), ``--record failures``
+   (the default) and ``off``: sequences per second with 1 worker (in this process), 2 in the
+   local process pool, and 2 on a Dask ``LocalCluster`` (started once; its start and stop
+   are timed apart), each into a new output folder. The engine's overhead per sequence is
+   ``workers x wall - sum of the files' own times`` over the sequences: everything that is
+   not reading, processing, recording and writing a file (start, tasks, table parts, merge).
+2. **Stages of one file** (in this process): read, ``process()``, the summary recording, the
+   result record, for plain, RICE-per-frame and RICE-per-row FITS; end to end against
+   ``process()`` alone, and the floor of reading (the RICE decoder alone).
+3. **Recording goals**: a ``full`` recording's cost against Rerun's own encoder on the same
+   chunks; the ``failures`` policy over the day against the day without recording.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def _load() -> str:
+    one, five, _ = os.getloadavg()
+    return f"load {one:.2f} / {five:.2f} (1 / 5 min) on {os.cpu_count()} cores"
+
+
+def _day_files(folder: Path, days: int) -> list[Path]:
+    from giirs.sequence import write_sequence
+    from giirs.simulate.presets import PresetOptions, day_sequences
+
+    paths = []
+    for day in range(days):
+        for seq, _ in day_sequences(PresetOptions(seed=day, date=f"2017-04-{12 + day:02d}")):
+            paths.append(write_sequence(seq, folder / f"d{day}-{seq.seq_id}.fits"))
+    return paths
+
+
+def bench_engines(paths: list[Path], tmp: Path, reps: int, policies: list[str]) -> None:
+    """Sequences per second and engine overhead: 1 worker, 2 in the pool, 2 on Dask."""
+    from distributed import Client, LocalCluster
+
+    from giirs.batch import run_batch
+
+    t0 = time.perf_counter()
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                           dashboard_address=None, silence_logs=50)
+    client = Client(cluster)
+    client.run(lambda: __import__("giirs.batch.work"))  # imports in the workers, as a run would
+    started = time.perf_counter() - t0
+    modes = {"1 worker (this process)": {"workers": 1},
+             "2 workers, process pool": {"workers": 2},
+             "2 workers, Dask LocalCluster": {"scheduler": client}}
+    print(f"\n{len(paths)} sequences per run, {reps} repetitions, modes taking turns; "
+          f"{_load()}")
+    print(f"Dask LocalCluster (2 worker processes): {started:.2f} s to start and import giirs")
+    for policy in policies:
+        stats: dict[str, dict[str, list[float]]] = {
+            m: {"rate": [], "over": [], "steady": [], "file": [], "task": [], "fixed": []}
+            for m in modes}
+        for rep in range(reps + 1):  # the first repetition warms every mode up
+            for name, options in modes.items():
+                out = tmp / f"out-{policy}-{rep}-{len(stats[name]['rate'])}-{name[:1]}"
+                report = run_batch(paths, out, record=policy, progress=False, **options)
+                assert report.n_processed == len(paths), report.statuses
+                n = report.n_processed
+                if rep:
+                    stats[name]["rate"].append(report.sequences_per_second)
+                    stats[name]["over"].append(
+                        (report.workers * report.wall_seconds - report.file_seconds) / n)
+                    busy = report.wall_seconds - report.start_seconds - report.merge_seconds
+                    stats[name]["steady"].append(
+                        (report.workers * busy - report.file_seconds) / n)
+                    stats[name]["fixed"].append(report.start_seconds + report.merge_seconds)
+                    stats[name]["file"].append(report.file_seconds / n)
+                    stats[name]["task"].append((report.task_seconds - report.file_seconds) / n)
+                shutil.rmtree(out)
+        print(f"\n--record {policy}: median over {reps} ({_load()})")
+        print(f"  {'mode':30s} {'seq/s':>7s} {'x 1 worker':>10s} {'file ms':>8s} "
+              f"{'overhead ms/seq':>15s} {'of file':>8s} {'w/o start+merge':>15s} "
+              f"{'of file':>8s} {'in tasks':>9s} {'start+merge s':>13s}")
+        base = statistics.median(stats["1 worker (this process)"]["rate"])
+        for name, s in stats.items():
+            rate, over = statistics.median(s["rate"]), statistics.median(s["over"])
+            per_file = statistics.median(s["file"])
+            steady = statistics.median(s["steady"])
+            print(f"  {name:30s} {rate:7.2f} {rate / base:10.2f} {1e3 * per_file:8.2f} "
+                  f"{1e3 * over:15.2f} {100 * over / per_file:7.1f}% {1e3 * steady:15.2f} "
+                  f"{100 * steady / per_file:7.1f}% {1e3 * statistics.median(s['task']):9.2f} "
+                  f"{statistics.median(s['fixed']):13.2f}")
+        rates = stats["2 workers, process pool"]["rate"]
+        ones = stats["1 worker (this process)"]["rate"]
+        print("  2 / 1 workers (process pool) per repetition: "
+              + ", ".join(f"{a / b:.2f}" for a, b in zip(rates, ones, strict=True)))
+    t0 = time.perf_counter()
+    client.close()
+    cluster.close()
+    print(f"Dask LocalCluster: {time.perf_counter() - t0:.2f} s to stop")
+
+
+_SEQ: Any = None
+
+
+def _spin(calls: int) -> float:
+    """``process()`` of one simulated sequence ``calls`` times in a worker: seconds taken."""
+    global _SEQ
+    from giirs.pipeline import process
+
+    if _SEQ is None:
+        from giirs.simulate import make_preset
+
+        _SEQ = make_preset("single")[0][0]
+        process(_SEQ)
+    t0 = time.perf_counter()
+    for _ in range(calls):
+        process(_SEQ)
+    return time.perf_counter() - t0
+
+
+def bench_machine_scaling(reps: int, calls: int = 40) -> None:
+    """What 2 processes get against 1 on this machine now, with no engine and no files:
+    ``process()`` in a loop in one worker, then in two at once (the ceiling of any batch)."""
+    import concurrent.futures as cf
+
+    ratios = []
+    with cf.ProcessPoolExecutor(2) as pool:
+        list(pool.map(_spin, [1, 1]))
+        for _ in range(reps):
+            one = calls / pool.submit(_spin, calls).result()
+            t0 = time.perf_counter()
+            list(pool.map(_spin, [calls, calls]))
+            two = 2 * calls / (time.perf_counter() - t0)
+            ratios.append(two / one)
+    print(f"\nthe machine now: process() in a loop in 2 processes at once gets "
+          f"{statistics.median(ratios):.2f}x one process (runs: "
+          f"{', '.join(f'{r:.2f}' for r in ratios)}; {_load()})")
+
+
+def _timed(fn: Any, reps: int) -> float:
+    fn()
+    times = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def bench_stages(seqs: list[Any], tmp: Path, reps: int) -> None:
+    """Per file: read, process, summary recording, record; three kinds of FITS file."""
+    from astropy.io import fits
+    from astropy.io.fits.hdu.compressed._compression import decompress_rice_1_c
+
+    import viz
+    from giirs.batch import process_file
+    from giirs.pipeline import process
+    from giirs.sequence import read_sequence, write_sequence
+
+    kinds: dict[str, list[Path]] = {"plain": [], "RICE per frame": [], "RICE per row": []}
+    seqs = [s.replace(seq_id=f"stage{k}") for k, s in enumerate(seqs)]
+    for seq in seqs:
+        kinds["plain"].append(write_sequence(seq, tmp / "plain" / f"{seq.seq_id}.fits",
+                                             compress=False))
+        kinds["RICE per frame"].append(write_sequence(seq, tmp / "frame" / f"{seq.seq_id}.fits"))
+        primary = fits.PrimaryHDU()
+        for key, value in seq.header().items():
+            primary.header[key] = value
+        row = tmp / "row" / f"{seq.seq_id}.fits"
+        row.parent.mkdir(exist_ok=True)
+        fits.HDUList([primary, fits.CompImageHDU(seq.frames, compression_type="RICE_1")]
+                     ).writeto(row)  # astropy's default tiles: one image row each
+        kinds["RICE per row"].append(row)
+    print(f"\nstages per file, {len(seqs)} sequences x {reps}, this process, median ms "
+          f"({_load()}):")
+    print(f"  {'file':15s} {'read':>6s} {'process':>8s} {'summary':>8s} {'record':>7s} "
+          f"{'end to end':>10s} {'/ process()':>11s}   read = decode floor + rest")
+    for kind, paths in kinds.items():
+        parts: dict[str, list[float]] = {k: [] for k in ("read", "process", "summary", "json",
+                                                         "e2e", "floor")}
+        for k, (path, seq) in enumerate(zip(paths, seqs, strict=True)):
+            out = tmp / f"stage-{kind[:5]}-{k}"
+            parts["read"].append(_timed(lambda p=path: read_sequence(p), reps))
+            parts["process"].append(_timed(lambda s=seq: process(s), reps))
+            summary = _timed(lambda s=seq, o=out: process(s, None, viz.make_recorder(
+                "summary", o)), reps)
+            parts["summary"].append(summary - parts["process"][-1])
+            result = process(seq)
+            parts["json"].append(_timed(lambda r=result, o=out: r.write(o), reps))
+            parts["e2e"].append(_timed(lambda p=path, o=out: process_file(p, o, None, "summary"),
+                                       reps))
+            parts["floor"].append(_decode_floor(path, decompress_rice_1_c) if "RICE" in kind
+                                  else 0.0)
+        med = {k: 1e3 * statistics.median(v) for k, v in parts.items()}
+        print(f"  {kind:15s} {med['read']:6.2f} {med['process']:8.2f} {med['summary']:8.2f} "
+              f"{med['json']:7.2f} {med['e2e']:10.2f} {med['e2e'] / med['process']:10.2f}x   "
+              f"{med['floor']:.2f} + {med['read'] - med['floor']:.2f}")
+
+
+def _decode_floor(path: Path, decode: Any) -> float:
+    """The C RICE decoder alone on every tile of the file (bytes already in memory)."""
+    from astropy.io import fits
+
+    with fits.open(path, disable_image_compression=True) as hdul:
+        header = hdul[1].header
+        tiles = [bytes(t) for t in hdul[1].data["COMPRESSED_DATA"]]
+    size = int(np.prod([header.get(f"ZTILE{k}", 1) for k in (1, 2, 3)]))
+    block = int(header.get("ZVAL1", 32))
+    return _timed(lambda: [decode(t, block, 2, size) for t in tiles], 5)
+
+
+def bench_recording_goals(seqs: list[Any], day: list[Path], tmp: Path, reps: int) -> None:
+    """``full`` against Rerun's encoder; ``failures`` over the day against ``off``."""
+    from rerun.chunk import LazyChunkStream, RrdReader
+
+    import viz
+    from giirs.batch import process_file
+    from giirs.pipeline import process
+
+    full, null, encoder = [], [], []
+    seqs = [s.replace(seq_id=f"full{k}") for k, s in enumerate(seqs)]
+    for k, seq in enumerate(seqs):
+        out = tmp / f"full-{k}"
+        null.append(_timed(lambda s=seq: process(s), reps))
+        full.append(_timed(lambda s=seq, o=out: process(s, None, viz.make_recorder("full", o)),
+                           reps))
+        chunks = list(RrdReader(out / f"{seq.seq_id}.rrd").stream())
+        encoder.append(sum(_timed(lambda c=c, o=out: LazyChunkStream.from_iter([c]).write_rrd(
+            o / "one.rrd", application_id="giirs", recording_id="one"), reps) for c in chunks))
+    added = statistics.median(f - n for f, n in zip(full, null, strict=True))
+    enc = statistics.median(encoder)
+    print(f"\nfull recording, {len(seqs)} sequences x {reps}, one process ({_load()}):")
+    print(f"  added to process(): {1e3 * added:.1f} ms; Rerun's encoder alone on its chunks: "
+          f"{1e3 * enc:.1f} ms; ratio {added / enc:.2f} (goal <= 1.5)")
+    totals: dict[str, list[float]] = {"off": [], "failures": []}
+    fulls = 0
+    for rep in range(reps):
+        for policy in ("off", "failures"):
+            out = tmp / f"day-{policy}-{rep}"
+            t0 = time.perf_counter()
+            for path in day:
+                process_file(path, out, None, policy)
+            totals[policy].append(time.perf_counter() - t0)
+            if policy == "failures":
+                fulls = sum(1 for p in out.glob("*.rrd") if p.stat().st_size > 1_000_000)
+    off, fail = statistics.median(totals["off"]), statistics.median(totals["failures"])
+    print(f"  the day ({len(day)} files) end to end, one process: off {off:.2f} s, failures "
+          f"{fail:.2f} s (+{100 * (fail / off - 1):.1f} %, goal <= 10 %); {fulls} recorded in "
+          f"full, at ~{1e3 * statistics.median(full):.0f} ms each with the second run")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--days", type=int, default=2, help="simulated days (default 2)")
+    parser.add_argument("--reps", type=int, default=3, help="repetitions (default 3)")
+    parser.add_argument("--quick", action="store_true",
+                        help="one day, --record failures only, fewer repetitions")
+    args = parser.parse_args()
+    if args.quick:
+        args.days, args.reps = 1, 2
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        paths = _day_files(tmp / "day", args.days)
+        print(f"simulated {args.days} day(s): {len(paths)} RICE FITS files, "
+              f"{sum(p.stat().st_size for p in paths) / 1e6:.1f} MB")
+        bench_machine_scaling(args.reps + 2)
+        bench_engines(paths, tmp, args.reps, ["failures"] if args.quick else ["failures", "off"])
+        bench_machine_scaling(args.reps + 2)
+        from giirs.sequence import read_sequence
+
+        sample = [read_sequence(p) for p in paths[:: max(1, len(paths) // 6)][:6]]
+        bench_stages(sample, tmp, args.reps + 2)
+        bench_recording_goals(sample[:3], paths[:48], tmp, args.reps)
+
+
+if __name__ == "__main__":
+    main()
