@@ -52,10 +52,14 @@ def _day_files(folder: Path, days: int) -> list[Path]:
 
 def bench_engines(paths: list[Path], tmp: Path, reps: int, policies: list[str]) -> None:
     """Sequences per second and engine overhead: 1 worker, 2 in the pool, 2 on Dask."""
+    import concurrent.futures as cf
+
     from distributed import Client, LocalCluster
 
     from giirs.batch import run_batch
 
+    pool = cf.ProcessPoolExecutor(2)
+    list(pool.map(_spin, [1, 1]))
     t0 = time.perf_counter()
     cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                            dashboard_address=None, silence_logs=50)
@@ -70,9 +74,13 @@ def bench_engines(paths: list[Path], tmp: Path, reps: int, policies: list[str]) 
     print(f"Dask LocalCluster (2 worker processes): {started:.2f} s to start and import giirs")
     for policy in policies:
         stats: dict[str, dict[str, list[float]]] = {
-            m: {"rate": [], "over": [], "steady": [], "file": [], "task": [], "fixed": []}
+            m: {"rate": [], "over": [], "steady": [], "file": [], "task": [], "fixed": [],
+                "tail": []}
             for m in modes}
+        ceiling = []
         for rep in range(reps + 1):  # the first repetition warms every mode up
+            if rep:
+                ceiling.append(_machine_ratio(pool))
             for name, options in modes.items():
                 out = tmp / f"out-{policy}-{rep}-{len(stats[name]['rate'])}-{name[:1]}"
                 report = run_batch(paths, out, record=policy, progress=False, **options)
@@ -84,28 +92,37 @@ def bench_engines(paths: list[Path], tmp: Path, reps: int, policies: list[str]) 
                         (report.workers * report.wall_seconds - report.file_seconds) / n)
                     busy = report.wall_seconds - report.start_seconds - report.merge_seconds
                     stats[name]["steady"].append(
-                        (report.workers * busy - report.file_seconds) / n)
+                        (report.workers * busy - report.file_seconds - report.tail_seconds) / n)
+                    stats[name]["tail"].append(report.tail_seconds)
                     stats[name]["fixed"].append(report.start_seconds + report.merge_seconds)
                     stats[name]["file"].append(report.file_seconds / n)
                     stats[name]["task"].append((report.task_seconds - report.file_seconds) / n)
                 shutil.rmtree(out)
         print(f"\n--record {policy}: median over {reps} ({_load()})")
         print(f"  {'mode':30s} {'seq/s':>7s} {'x 1 worker':>10s} {'file ms':>8s} "
-              f"{'overhead ms/seq':>15s} {'of file':>8s} {'w/o start+merge':>15s} "
-              f"{'of file':>8s} {'in tasks':>9s} {'start+merge s':>13s}")
+              f"{'overhead ms/seq':>15s} {'of file':>8s} {'steady ms/seq':>13s} "
+              f"{'of file':>8s} {'in tasks':>9s} {'start+merge s':>13s} {'tail s':>7s}")
         base = statistics.median(stats["1 worker (this process)"]["rate"])
         for name, s in stats.items():
             rate, over = statistics.median(s["rate"]), statistics.median(s["over"])
             per_file = statistics.median(s["file"])
             steady = statistics.median(s["steady"])
             print(f"  {name:30s} {rate:7.2f} {rate / base:10.2f} {1e3 * per_file:8.2f} "
-                  f"{1e3 * over:15.2f} {100 * over / per_file:7.1f}% {1e3 * steady:15.2f} "
+                  f"{1e3 * over:15.2f} {100 * over / per_file:7.1f}% {1e3 * steady:13.2f} "
                   f"{100 * steady / per_file:7.1f}% {1e3 * statistics.median(s['task']):9.2f} "
-                  f"{statistics.median(s['fixed']):13.2f}")
+                  f"{statistics.median(s['fixed']):13.2f} {statistics.median(s['tail']):7.2f}")
         rates = stats["2 workers, process pool"]["rate"]
         ones = stats["1 worker (this process)"]["rate"]
+        ratios = [a / b for a, b in zip(rates, ones, strict=True)]
         print("  2 / 1 workers (process pool) per repetition: "
-              + ", ".join(f"{a / b:.2f}" for a, b in zip(rates, ones, strict=True)))
+              + ", ".join(f"{r:.2f}" for r in ratios))
+        print("  the machine's own 2 / 1 processes (process() in a loop, no files, no engine) "
+              "in the same repetitions: " + ", ".join(f"{c:.2f}" for c in ceiling))
+        efficiency = [r / c for r, c in zip(ratios, ceiling, strict=True)]
+        print("  batch scaling / machine scaling, per repetition: "
+              + ", ".join(f"{e:.2f}" for e in efficiency)
+              + f" (median {statistics.median(efficiency):.2f})")
+    pool.shutdown()
     t0 = time.perf_counter()
     client.close()
     cluster.close()
@@ -131,23 +148,13 @@ def _spin(calls: int) -> float:
     return time.perf_counter() - t0
 
 
-def bench_machine_scaling(reps: int, calls: int = 40) -> None:
+def _machine_ratio(pool: Any, calls: int = 30) -> float:
     """What 2 processes get against 1 on this machine now, with no engine and no files:
     ``process()`` in a loop in one worker, then in two at once (the ceiling of any batch)."""
-    import concurrent.futures as cf
-
-    ratios = []
-    with cf.ProcessPoolExecutor(2) as pool:
-        list(pool.map(_spin, [1, 1]))
-        for _ in range(reps):
-            one = calls / pool.submit(_spin, calls).result()
-            t0 = time.perf_counter()
-            list(pool.map(_spin, [calls, calls]))
-            two = 2 * calls / (time.perf_counter() - t0)
-            ratios.append(two / one)
-    print(f"\nthe machine now: process() in a loop in 2 processes at once gets "
-          f"{statistics.median(ratios):.2f}x one process (runs: "
-          f"{', '.join(f'{r:.2f}' for r in ratios)}; {_load()})")
+    one = calls / pool.submit(_spin, calls).result()
+    t0 = time.perf_counter()
+    list(pool.map(_spin, [calls, calls]))
+    return 2 * calls / (time.perf_counter() - t0) / one
 
 
 def _timed(fn: Any, reps: int) -> float:
@@ -191,23 +198,32 @@ def bench_stages(seqs: list[Any], tmp: Path, reps: int) -> None:
     for kind, paths in kinds.items():
         parts: dict[str, list[float]] = {k: [] for k in ("read", "process", "summary", "json",
                                                          "e2e", "floor")}
-        for k, (path, seq) in enumerate(zip(paths, seqs, strict=True)):
-            out = tmp / f"stage-{kind[:5]}-{k}"
-            parts["read"].append(_timed(lambda p=path: read_sequence(p), reps))
-            parts["process"].append(_timed(lambda s=seq: process(s), reps))
-            summary = _timed(lambda s=seq, o=out: process(s, None, viz.make_recorder(
-                "summary", o)), reps)
-            parts["summary"].append(summary - parts["process"][-1])
-            result = process(seq)
-            parts["json"].append(_timed(lambda r=result, o=out: r.write(o), reps))
-            parts["e2e"].append(_timed(lambda p=path, o=out: process_file(p, o, None, "summary"),
-                                       reps))
-            parts["floor"].append(_decode_floor(path, decompress_rice_1_c) if "RICE" in kind
-                                  else 0.0)
+        for k, path in enumerate(paths):  # warm-up
+            process_file(path, tmp / f"stage-warm-{kind[:5]}-{k}", None, "summary")
+        for rep in range(reps):  # every stage of a file in turn, then the next file
+            for k, (path, seq) in enumerate(zip(paths, seqs, strict=True)):
+                out = tmp / f"stage-{kind[:5]}-{rep}-{k}"
+                parts["read"].append(_once(lambda p=path: read_sequence(p)))
+                parts["process"].append(_once(lambda s=seq: process(s)))
+                parts["summary"].append(_once(lambda s=seq, o=out: process(
+                    s, None, viz.make_recorder("summary", o))) - parts["process"][-1])
+                result = process(seq)
+                parts["json"].append(_once(lambda r=result, o=out: r.write(o)))
+                parts["e2e"].append(_once(lambda p=path, o=out / "e2e": process_file(
+                    p, o, None, "summary")))
+        parts["floor"] = [_decode_floor(p, decompress_rice_1_c) if "RICE" in kind else 0.0
+                          for p in paths]
         med = {k: 1e3 * statistics.median(v) for k, v in parts.items()}
+        ratios = [e / p for e, p in zip(parts["e2e"], parts["process"], strict=True)]
         print(f"  {kind:15s} {med['read']:6.2f} {med['process']:8.2f} {med['summary']:8.2f} "
-              f"{med['json']:7.2f} {med['e2e']:10.2f} {med['e2e'] / med['process']:10.2f}x   "
+              f"{med['json']:7.2f} {med['e2e']:10.2f} {statistics.median(ratios):10.2f}x   "
               f"{med['floor']:.2f} + {med['read'] - med['floor']:.2f}")
+
+
+def _once(fn: Any) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
 
 
 def _decode_floor(path: Path, decode: Any) -> float:
@@ -232,19 +248,27 @@ def bench_recording_goals(seqs: list[Any], day: list[Path], tmp: Path, reps: int
 
     full, null, encoder = [], [], []
     seqs = [s.replace(seq_id=f"full{k}") for k, s in enumerate(seqs)]
-    for k, seq in enumerate(seqs):
-        out = tmp / f"full-{k}"
-        null.append(_timed(lambda s=seq: process(s), reps))
-        full.append(_timed(lambda s=seq, o=out: process(s, None, viz.make_recorder("full", o)),
-                           reps))
-        chunks = list(RrdReader(out / f"{seq.seq_id}.rrd").stream())
-        encoder.append(sum(_timed(lambda c=c, o=out: LazyChunkStream.from_iter([c]).write_rrd(
-            o / "one.rrd", application_id="giirs", recording_id="one"), reps) for c in chunks))
+    for seq in seqs:  # warm-up, and the chunks to re-encode
+        process(seq, None, viz.make_recorder("full", tmp / "full-warm"))
+    chunks = {s.seq_id: list(RrdReader(tmp / "full-warm" / f"{s.seq_id}.rrd").stream())
+              for s in seqs}
+    for rep in range(reps):
+        for k, seq in enumerate(seqs):  # in turn: the pipeline, full, Rerun's encoder
+            out = tmp / f"full-{rep}-{k}"
+            null.append(_once(lambda s=seq: process(s)))
+            full.append(_once(lambda s=seq, o=out: process(s, None,
+                                                             viz.make_recorder("full", o))))
+            encoder.append(sum(_once(lambda c=c, j=j, o=out: LazyChunkStream.from_iter(
+                [c]).write_rrd(o / f"one-{j}.rrd", application_id="giirs",
+                               recording_id=f"one-{j}")) for j, c in enumerate(
+                chunks[seq.seq_id])))
+    ratios = [(f - n) / e for f, n, e in zip(full, null, encoder, strict=True)]
     added = statistics.median(f - n for f, n in zip(full, null, strict=True))
-    enc = statistics.median(encoder)
-    print(f"\nfull recording, {len(seqs)} sequences x {reps}, one process ({_load()}):")
-    print(f"  added to process(): {1e3 * added:.1f} ms; Rerun's encoder alone on its chunks: "
-          f"{1e3 * enc:.1f} ms; ratio {added / enc:.2f} (goal <= 1.5)")
+    print(f"\nfull recording, {len(seqs)} sequences x {reps}, one process, in turn "
+          f"({_load()}):")
+    print(f"  added to process(): {1e3 * added:.1f} ms; Rerun's encoder alone on its chunks "
+          f"(write_rrd per chunk, new files): {1e3 * statistics.median(encoder):.1f} ms; "
+          f"ratio {statistics.median(ratios):.2f} (goal <= 1.5)")
     totals: dict[str, list[float]] = {"off": [], "failures": []}
     fulls = 0
     for rep in range(reps):
@@ -276,9 +300,7 @@ def main() -> None:
         paths = _day_files(tmp / "day", args.days)
         print(f"simulated {args.days} day(s): {len(paths)} RICE FITS files, "
               f"{sum(p.stat().st_size for p in paths) / 1e6:.1f} MB")
-        bench_machine_scaling(args.reps + 2)
         bench_engines(paths, tmp, args.reps, ["failures"] if args.quick else ["failures", "off"])
-        bench_machine_scaling(args.reps + 2)
         from giirs.sequence import read_sequence
 
         sample = [read_sequence(p) for p in paths[:: max(1, len(paths) // 6)][:6]]

@@ -326,9 +326,10 @@ def _read_fits(path: Path) -> Sequence:
             frames = fits_cube.read_cube(path, hdul, index, declared)
             if frames is None:
                 frames = _astropy_cube(path, hdul, index)
-            image_header = hdul[index].header
-            hdr = dict(hdul[0].header)
-            hdr.update({k: v for k, v in image_header.items() if k in HEADER_KEYS})
+            # Only the contract's keywords: astropy parses a card's value when it is read,
+            # and the other cards (BZERO, CHECKSUM, COMMENT, ...) are not needed.
+            hdr = _keywords(hdul[0].header)
+            hdr.update(_keywords(hdul[index].header))
             times = None
             if "TIMES" in hdul:
                 rows = hdul["TIMES"].header.get("NAXIS2")
@@ -348,6 +349,11 @@ def _read_fits(path: Path) -> Sequence:
     if frames.dtype.byteorder not in ("=", "|"):
         frames = frames.astype(frames.dtype.newbyteorder("="))
     return _from_header(frames, hdr, times, path)
+
+
+def _keywords(header: Any) -> dict[str, Any]:
+    """The :data:`giirs.contract.HEADER_KEYS` a FITS header holds, as astropy reads them."""
+    return {key: header[key] for key in HEADER_KEYS if key in header}
 
 
 def _astropy_cube(path: Path, hdul: Any, index: int) -> np.ndarray:

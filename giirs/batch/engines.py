@@ -1,7 +1,7 @@
 """Where a batch's tasks run: in this process, in a local process pool, or on a Dask cluster.
 
-Every engine takes tasks from the driver's queue (:class:`collections.deque` of
-:class:`giirs.batch.work.Task`), keeps a bounded number in flight (so neither the driver nor
+Every engine takes tasks from the driver's queue (:class:`TaskSource`: ``popleft`` while it
+is true), keeps a bounded number in flight (so neither the driver nor
 a scheduler ever holds the whole run), and yields each task with its
 :class:`~giirs.batch.work.TaskReport` or with the exception that ended it. A task that died
 with its worker comes back as :class:`WorkerDied`; the driver (``giirs.batch.run``) decides
@@ -26,7 +26,7 @@ from __future__ import annotations
 import collections
 import concurrent.futures as cf
 from collections.abc import Callable, Iterator
-from typing import Any
+from typing import Any, Protocol
 
 from giirs.batch.work import FileOutcome, Task, TaskReport, run_task
 
@@ -37,6 +37,14 @@ __all__ = ["DaskEngine", "InlineEngine", "PoolEngine", "WorkerDied"]
 IN_FLIGHT_PER_WORKER = 2
 
 Outcome = TaskReport | BaseException
+
+
+class TaskSource(Protocol):
+    """Where an engine takes its tasks: true while there are more (a deque will do)."""
+
+    def __bool__(self) -> bool: ...
+
+    def popleft(self) -> Task: ...
 
 
 class WorkerDied(RuntimeError):
@@ -52,7 +60,7 @@ class InlineEngine:
         self.workers = 1
         self.on_file = on_file
 
-    def run(self, queue: collections.deque[Task]) -> Iterator[tuple[Task, Outcome]]:
+    def run(self, queue: TaskSource) -> Iterator[tuple[Task, Outcome]]:
         while queue:
             task = queue.popleft()
             try:
@@ -79,7 +87,7 @@ class PoolEngine:
             self._pool = cf.ProcessPoolExecutor(self.workers)
         return self._pool
 
-    def run(self, queue: collections.deque[Task]) -> Iterator[tuple[Task, Outcome]]:
+    def run(self, queue: TaskSource) -> Iterator[tuple[Task, Outcome]]:
         window = IN_FLIGHT_PER_WORKER * self.workers
         running: dict[cf.Future[TaskReport], Task] = {}
         while queue or running:
@@ -132,7 +140,7 @@ class DaskEngine:
         self.client = client if client is not None else Client(address, set_as_default=False)
         self.workers = max(1, sum(self.client.nthreads().values()))
 
-    def run(self, queue: collections.deque[Task]) -> Iterator[tuple[Task, Outcome]]:
+    def run(self, queue: TaskSource) -> Iterator[tuple[Task, Outcome]]:
         from distributed import as_completed
         from distributed.scheduler import KilledWorker
 

@@ -43,9 +43,9 @@ __all__ = ["BatchReport", "OutputNameWarning", "config_digest", "default_chunk",
 #: Largest number of files per task: ~0.4 s of work at ~25 ms a file, against a few ms per
 #: task for the engine and its table part (benchmarks/bench_batch.py measures the overhead).
 MAX_CHUNK = 16
-#: Tasks per worker aimed at when there are few files: a run ends when its slowest worker's
-#: last task does, so small tasks keep the others from idling (about half a task per worker).
-TASKS_PER_WORKER = 16
+#: A task takes this share of the files left per worker (at most MAX_CHUNK): tasks shrink to
+#: single files as a run ends, so no worker idles long while another finishes a big task.
+TASKS_PER_WORKER = 4
 #: Times a task may lose its worker before it is split into one task per file, and a single
 #: file before it is given up as an ``error``.
 MAX_WORKER_DEATHS = 2
@@ -67,8 +67,42 @@ def config_digest(config: PipelineConfig | None) -> str:
 
 
 def default_chunk(n_files: int, workers: int) -> int:
-    """Files per task: :data:`MAX_CHUNK`, fewer when that leaves a worker short of tasks."""
+    """Files in the next task when ``n_files`` are left: :data:`MAX_CHUNK`, fewer near the end.
+
+    Guided self-scheduling: the share ``1 / (TASKS_PER_WORKER x workers)`` of what is left,
+    so a long run uses full tasks and its last tasks hold one file each.
+    """
     return max(1, min(MAX_CHUNK, math.ceil(n_files / (TASKS_PER_WORKER * max(workers, 1)))))
+
+
+class TaskQueue:
+    """The run's tasks, cut from its files as the engine asks (sized by :func:`default_chunk`,
+    or ``chunk`` files each); tasks put back (``appendleft``) come first."""
+
+    def __init__(self, files: list[str], make: Any, workers: int, chunk: int | None) -> None:
+        self._files, self._make, self._workers, self._chunk = files, make, workers, chunk
+        self._next = 0
+        self._back: collections.deque[Task] = collections.deque()
+        self.made = 0
+
+    def __bool__(self) -> bool:
+        return bool(self._back) or self._next < len(self._files)
+
+    def appendleft(self, task: Task) -> None:
+        self._back.appendleft(task)
+
+    def popleft(self) -> Task:
+        if self._back:
+            return self._back.popleft()
+        size = self._chunk or default_chunk(len(self._files) - self._next, self._workers)
+        files = self._files[self._next:self._next + size]
+        self._next += size
+        return self.new(files)
+
+    def new(self, files: list[str]) -> Task:
+        """A task of ``files`` with the next free index."""
+        self.made += 1
+        return self._make(self.made - 1, files)
 
 
 @dataclasses.dataclass
@@ -83,7 +117,7 @@ class BatchReport:
     engine : str
     workers : int
     chunk : int
-        Files per task.
+        Files in the largest task.
     n_inputs, n_skipped : int
         Inputs given; of them, already complete and skipped.
     statuses : collections.Counter
@@ -101,6 +135,9 @@ class BatchReport:
     start_seconds, merge_seconds : float
         Of ``wall_seconds``: before the first task was handed out (inputs, clean-up, resume,
         engine) and merging the table (a run's fixed costs, the rest scales with its files).
+    tail_seconds : float
+        Worker time idle at the end of the run: for each worker, from its last task's end to
+        the last task's end anywhere (the last tasks cannot be shared out).
     retried : int
         Tasks run again after their worker died.
     table : pandas.DataFrame or None
@@ -122,6 +159,7 @@ class BatchReport:
     task_seconds: float = 0.0
     start_seconds: float = 0.0
     merge_seconds: float = 0.0
+    tail_seconds: float = 0.0
     retried: int = 0
     table: pd.DataFrame | None = None
 
@@ -224,25 +262,26 @@ def run_batch(
     run = time.strftime("%Y%m%dT%H%M%S") + "-" + secrets.token_hex(3)
     bar = tqdm(total=len(todo), unit="seq", disable=not progress or len(todo) < 2)
     engine = _engine(scheduler, workers, lambda outcome: bar.update())
-    size = chunk or default_chunk(len(todo), engine.workers)
     config_dict = config.to_dict() if config is not None else None
 
     def task(index: int, files: list[str]) -> Task:
         return Task(index, tuple(files), None if out is None else str(out), config_dict, record,
                     run, digest)
 
-    queue = collections.deque(task(i, todo[s:s + size])
-                              for i, s in enumerate(range(0, len(todo), size)))
+    queue = TaskQueue(todo, task, engine.workers, chunk)
+    size = chunk or default_chunk(len(todo), engine.workers)
     report = BatchReport(run, out, engine.name, engine.workers, size, len(keys), len(done))
     deaths: collections.Counter[int] = collections.Counter()
-    next_index = len(queue)
     rows: list[dict[str, Any]] = []
+    last_end: dict[tuple[str, int], float] = {}
     last_merge = time.monotonic()
     report.start_seconds = time.perf_counter() - started
     try:
         for item, outcome in engine.run(queue):
             if isinstance(outcome, TaskReport):
                 _account(report, outcome, rows)
+                where = (outcome.host, outcome.pid)
+                last_end[where] = max(last_end.get(where, 0.0), outcome.ended_at)
                 if not isinstance(engine, InlineEngine):
                     bar.update(len(outcome.statuses))
             else:
@@ -251,8 +290,7 @@ def run_batch(
                     queue.appendleft(item)
                 elif len(item.files) > 1:  # one file may be killing its worker: isolate it
                     for f in item.files:
-                        queue.appendleft(dataclasses.replace(item, index=next_index, files=(f,)))
-                        next_index += 1
+                        queue.appendleft(queue.new([f]))
                 else:
                     _give_up(report, item, outcome, rows)
                 report.retried += 1
@@ -264,6 +302,8 @@ def run_batch(
     finally:
         bar.close()
         engine.close()
+    if last_end:
+        report.tail_seconds = sum(max(last_end.values()) - t for t in last_end.values())
     if out is not None:
         t0 = time.perf_counter()
         report.table = results.merge(out)

@@ -1,8 +1,9 @@
 """The results table of a batch: one row per sequence and star, the union of every run.
 
 The per-sequence result records (``<name>.result.json``) are the outputs; the table lists
-them. Every batch task writes the rows of the inputs it finished as one *part*, a small
-Parquet file ``<out>/.giirs/parts/part-<run>-<task>-<writer>.parquet``, written under a name
+them. Every batch task writes the rows of the inputs it finished as one *part*, a small Arrow
+IPC file ``<out>/.giirs/parts/part-<run>-<task>-<writer>.arrow`` (written and read several
+times faster than Parquet for a few rows; the merged table is Parquet), written under a name
 unique to its writer and renamed into place, after the records it lists. No writer ever
 rewrites another's part, so any number of workers and concurrent batches add rows without
 touching each other. :func:`merge` folds the parts into ``<out>/results.parquet`` and
@@ -40,6 +41,8 @@ __all__ = ["RESULTS_CSV", "RESULTS_TABLE", "SCHEMA", "failure_rows", "merge", "p
 
 RESULTS_TABLE = "results.parquet"
 RESULTS_CSV = "results.csv"
+#: File-name ending of a table part (Arrow IPC file format).
+PART_SUFFIX = ".arrow"
 
 #: Columns and types of the table (all nullable but ``file``, ``status``, ``reason``).
 SCHEMA = pa.schema([
@@ -153,10 +156,20 @@ def write_part(out_dir: str | os.PathLike[str], rows: list[dict[str, Any]], run:
     folder.mkdir(parents=True, exist_ok=True)
     # The writer tag of a temporary name (host, pid, token) makes the part's name unique too.
     tag = temporary_path(folder / "p").name.split(".")[-2]
-    final = folder / f"part-{run}-{task:06d}-{tag}.parquet"
+    final = folder / f"part-{run}-{task:06d}-{tag}{PART_SUFFIX}"
     table = _arrow(rows)
-    atomic_write(final, lambda tmp: pq.write_table(table, tmp, compression="zstd"))
+
+    def write(tmp: Path) -> None:
+        with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, SCHEMA) as writer:
+            writer.write_table(table)
+
+    atomic_write(final, write)
     return final
+
+
+def _read_part(path: Path) -> pa.Table:
+    with pa.memory_map(str(path)) as source:
+        return pa.ipc.open_file(source).read_all().cast(SCHEMA)
 
 
 @contextlib.contextmanager
@@ -177,7 +190,7 @@ def _part_paths(out_dir: Path) -> list[Path]:
     if not folder.is_dir():
         return []
     return sorted(p for p in folder.iterdir() if p.name.startswith("part-")
-                  and p.name.endswith(".parquet"))
+                  and p.name.endswith(PART_SUFFIX))
 
 
 def _union(out_dir: Path) -> tuple[pa.Table, list[Path]]:
@@ -187,7 +200,7 @@ def _union(out_dir: Path) -> tuple[pa.Table, list[Path]]:
     merged = out_dir / RESULTS_TABLE
     if merged.is_file():
         tables.append(pq.read_table(merged, schema=SCHEMA))
-    tables += [pq.read_table(p, schema=SCHEMA) for p in parts]
+    tables += [_read_part(p) for p in parts]
     if not tables:
         return SCHEMA.empty_table(), parts
     table = pa.concat_tables(tables)

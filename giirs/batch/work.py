@@ -206,6 +206,8 @@ class TaskReport:
         The table rows, only when the task wrote nothing (``out_dir`` None).
     host, pid : str, int
         Where it ran.
+    started_at, ended_at : float
+        Wall-clock times (``time.time()``) of the task's start and end in the worker.
     """
 
     index: int
@@ -217,6 +219,8 @@ class TaskReport:
     rows: tuple[dict[str, Any], ...] = ()
     host: str = ""
     pid: int = 0
+    started_at: float = 0.0
+    ended_at: float = 0.0
 
 
 def _config(task: Task) -> PipelineConfig | None:
@@ -246,7 +250,7 @@ def run_task(task: Task, on_file: Callable[[FileOutcome], None] | None = None) -
     -------
     TaskReport
     """
-    started = time.perf_counter()
+    started, started_at = time.perf_counter(), time.time()
     config = _config(task)
     rows: list[dict[str, Any]] = []
     statuses, failures, warnings = [], [], []
@@ -267,4 +271,4 @@ def run_task(task: Task, on_file: Callable[[FileOutcome], None] | None = None) -
         rows = []
     return TaskReport(task.index, tuple(statuses), tuple(failures), tuple(warnings),
                       file_seconds, time.perf_counter() - started, tuple(rows),
-                      socket.gethostname(), os.getpid())
+                      socket.gethostname(), os.getpid(), started_at, time.time())
