@@ -247,6 +247,7 @@ def bench_recording_goals(seqs: list[Any], day: list[Path], tmp: Path, reps: int
     from giirs.pipeline import process
 
     full, null, encoder = [], [], []
+    originals = [s.seq_id for s in seqs]
     seqs = [s.replace(seq_id=f"full{k}") for k, s in enumerate(seqs)]
     for seq in seqs:  # warm-up, and the chunks to re-encode
         process(seq, None, viz.make_recorder("full", tmp / "full-warm"))
@@ -263,12 +264,15 @@ def bench_recording_goals(seqs: list[Any], day: list[Path], tmp: Path, reps: int
                                recording_id=f"one-{j}")) for j, c in enumerate(
                 chunks[seq.seq_id])))
     ratios = [(f - n) / e for f, n, e in zip(full, null, encoder, strict=True)]
-    added = statistics.median(f - n for f, n in zip(full, null, strict=True))
     print(f"\nfull recording, {len(seqs)} sequences x {reps}, one process, in turn "
           f"({_load()}):")
-    print(f"  added to process(): {1e3 * added:.1f} ms; Rerun's encoder alone on its chunks "
-          f"(write_rrd per chunk, new files): {1e3 * statistics.median(encoder):.1f} ms; "
-          f"ratio {statistics.median(ratios):.2f} (goal <= 1.5)")
+    for k, name in enumerate(originals):  # rows of sequence k: k, k + len(seqs), ...
+        pick = slice(k, None, len(seqs))
+        added = statistics.median(f - n for f, n in zip(full[pick], null[pick], strict=True))
+        print(f"  {name:12s} added to process(): {1e3 * added:6.1f} ms; Rerun's "
+              f"encoder alone on its chunks: {1e3 * statistics.median(encoder[pick]):5.1f} ms; "
+              f"ratio {statistics.median(ratios[pick]):.2f}")
+    print(f"  all: ratio {statistics.median(ratios):.2f} (goal <= 1.5)")
     totals: dict[str, list[float]] = {"off": [], "failures": []}
     fulls = 0
     for rep in range(reps):

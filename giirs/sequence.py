@@ -213,6 +213,11 @@ def read_sequence(path: str | os.PathLike[str]) -> Sequence:
         If the file is missing, unreadable, truncated or breaks the input contract
         (``giirs.contract``): the message names the file and the keyword or the problem. A
         cube whose declared shape is refused is not decompressed.
+
+    Notes
+    -----
+    A FITS cube is decoded by :mod:`giirs.fits_cube` (plain images memory-mapped, RICE tiles
+    of any shape in one pass) or, for other codecs and scalings, by astropy.
     """
     path = Path(path)
     if not path.is_file():
@@ -425,9 +430,9 @@ def _write_fits(sequence: Sequence, tmp: Path, compress: bool, gzipped: bool = F
     hdus: list[Any] = [primary]
     frames = sequence.frames
     if compress and frames.dtype.kind in "iu":
-        # One tile per frame: astropy decodes tile by tile in a Python loop, and with its
-        # default (one tile per image row: 6144 for 24 x 256 rows) decoding a sequence took
-        # ~77 ms, against ~22 ms with 24 tiles; the file is ~5 % smaller too.
+        # One tile per frame rather than astropy's default of one per image row (6144 for
+        # 24 x 256 rows): the file is ~5 % smaller, and readers that loop over tiles in
+        # Python (astropy's own) decode it far faster (giirs.fits_cube reads either fast).
         hdus.append(fits.CompImageHDU(frames, compression_type="RICE_1", name="FRAMES",
                                       tile_shape=(1, *frames.shape[1:])))
     else:

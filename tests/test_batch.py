@@ -356,3 +356,51 @@ def test_worker_processes_write_what_one_process_writes(tmp_path, templates):
         b = json.loads((tmp_path / "two" / p.name).read_text())
         assert _timeless(a) == _timeless(b)
     assert np.all(one["file_ms"] > 0)
+
+
+# ----------------------------------------------------------------------------- the driver
+
+
+def test_tasks_shrink_to_single_files_as_a_run_ends():
+    from giirs.batch.run import MAX_CHUNK, TaskQueue
+
+    files = [f"f{k}" for k in range(1000)]
+    queue = TaskQueue(files, lambda index, fs: (index, fs), workers=4, chunk=None)
+    sizes = []
+    while queue:
+        index, fs = queue.popleft()
+        assert index == len(sizes)
+        sizes.append(len(fs))
+    assert sum(sizes) == 1000 and max(sizes) == MAX_CHUNK
+    assert sizes == sorted(sizes, reverse=True) and sizes[-8:] == [1] * 8
+
+
+def test_a_file_that_kills_its_worker_is_isolated_and_given_up(tmp_path, templates,
+                                                               monkeypatch):
+    """The driver's retry policy, with an engine whose worker dies on one file every time."""
+    import giirs.batch.run as run
+    from giirs.batch.engines import InlineEngine, WorkerDied
+    from giirs.batch.work import run_task
+
+    paths = make_inputs(tmp_path / "in", templates, 8)
+    poison = input_key(paths[5])
+    attempts = []
+
+    class DyingEngine(InlineEngine):
+        def run(self, queue):
+            while queue:
+                task = queue.popleft()
+                attempts.append(task.files)
+                yield task, (WorkerDied("killed") if poison in task.files else run_task(task))
+
+    monkeypatch.setattr(run, "_engine", lambda *a: DyingEngine())
+    out = tmp_path / "out"
+    report = run_batch(paths, out, chunk=4, progress=False)
+    table = read_results(out)
+    dead = table[table["file"] == poison]
+    assert list(dead["status"]) == ["error"] and "its worker died 2 times" in dead["reason"].iloc[0]
+    good = table[table["file"] != poison]
+    assert len(good) == 7 and set(good["status"]) == {"ok"} and good["file"].is_unique
+    # twice as a task of 4, then alone twice; its companions once more each, alone
+    assert sum(poison in a for a in attempts) == 4 and max(map(len, attempts)) == 4
+    assert report.failures == [(poison, "error", dead["reason"].iloc[0])]

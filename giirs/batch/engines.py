@@ -30,7 +30,7 @@ from typing import Any, Protocol
 
 from giirs.batch.work import FileOutcome, Task, TaskReport, run_task
 
-__all__ = ["DaskEngine", "InlineEngine", "PoolEngine", "WorkerDied"]
+__all__ = ["DaskEngine", "EngineError", "InlineEngine", "PoolEngine", "WorkerDied"]
 
 #: Tasks kept in flight per worker: one running and one queued, so a worker never waits for
 #: the driver, and a lost pool or worker takes few tasks with it.
@@ -49,6 +49,10 @@ class TaskSource(Protocol):
 
 class WorkerDied(RuntimeError):
     """The process running a task ended without finishing it (killed, out of memory)."""
+
+
+class EngineError(ValueError):
+    """An engine that cannot be used: Dask not installed, a scheduler that does not answer."""
 
 
 class InlineEngine:
@@ -134,10 +138,18 @@ class DaskEngine:
     name = "dask"
 
     def __init__(self, address: str | None = None, client: Any = None) -> None:
-        from distributed import Client
-
+        try:
+            from distributed import Client
+        except ImportError as exc:
+            raise EngineError("--scheduler needs dask.distributed: pip install "
+                              "'giirs[dask]'") from exc
         self._own = client is None
-        self.client = client if client is not None else Client(address, set_as_default=False)
+        try:
+            self.client = client if client is not None else Client(address,
+                                                                   set_as_default=False)
+        except (OSError, TimeoutError, ValueError, TypeError) as exc:
+            raise EngineError(f"{address}: no Dask scheduler answers there ({exc})") from exc
+        # A cluster with no worker yet still takes tasks (they wait for workers to join).
         self.workers = max(1, sum(self.client.nthreads().values()))
 
     def run(self, queue: TaskSource) -> Iterator[tuple[Task, Outcome]]:

@@ -89,9 +89,15 @@ def run(args: argparse.Namespace) -> int:
     if not paths:
         print("giirs process: no sequence files found", file=sys.stderr)
         return 2
-    report = run_batch(paths, args.out, config_for(args.method), record=args.record,
-                       workers=args.workers, scheduler=args.scheduler, chunk=args.chunk,
-                       force=args.force, progress=not args.no_progress)
+    from giirs.batch.engines import EngineError
+
+    try:
+        report = run_batch(paths, args.out, config_for(args.method), record=args.record,
+                           workers=args.workers, scheduler=args.scheduler, chunk=args.chunk,
+                           force=args.force, progress=not args.no_progress)
+    except EngineError as exc:
+        print(f"giirs process: {exc}", file=sys.stderr)
+        return 2
     print_report(report)
     return 1 if report.failures else 0
 
