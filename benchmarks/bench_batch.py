@@ -56,7 +56,6 @@ def bench_engines(paths: list[Path], tmp: Path, reps: int, policies: list[str]) 
 
     from distributed import Client, LocalCluster
 
-    from giirs.batch import run_batch
 
     pool = cf.ProcessPoolExecutor(2)
     list(pool.map(_spin, [1, 1]))
@@ -67,6 +66,7 @@ def bench_engines(paths: list[Path], tmp: Path, reps: int, policies: list[str]) 
     client.run(lambda: __import__("giirs.batch.work"))  # imports in the workers, as a run would
     started = time.perf_counter() - t0
     modes = {"1 worker (this process)": {"workers": 1},
+             "1 worker, pinned to 1 core": {"workers": 1, "pin": True},
              "2 workers, process pool": {"workers": 2},
              "2 workers, Dask LocalCluster": {"scheduler": client}}
     print(f"\n{len(paths)} sequences per run, {reps} repetitions, modes taking turns; "
@@ -83,7 +83,7 @@ def bench_engines(paths: list[Path], tmp: Path, reps: int, policies: list[str]) 
                 ceiling.append(_machine_ratio(pool))
             for name, options in modes.items():
                 out = tmp / f"out-{policy}-{rep}-{len(stats[name]['rate'])}-{name[:1]}"
-                report = run_batch(paths, out, record=policy, progress=False, **options)
+                report = _run_pinned(paths, out, policy, **options)
                 assert report.n_processed == len(paths), report.statuses
                 n = report.n_processed
                 if rep:
@@ -118,6 +118,11 @@ def bench_engines(paths: list[Path], tmp: Path, reps: int, policies: list[str]) 
               + ", ".join(f"{r:.2f}" for r in ratios))
         print("  the machine's own 2 / 1 processes (process() in a loop, no files, no engine) "
               "in the same repetitions: " + ", ".join(f"{c:.2f}" for c in ceiling))
+        pinned = stats["1 worker, pinned to 1 core"]["rate"]
+        against_pinned = [a / b for a, b in zip(rates, pinned, strict=True)]
+        print("  2 workers (process pool) / 1 worker pinned to 1 core, per repetition: "
+              + ", ".join(f"{r:.2f}" for r in against_pinned)
+              + f" (median {statistics.median(against_pinned):.2f})")
         efficiency = [r / c for r, c in zip(ratios, ceiling, strict=True)]
         print("  batch scaling / machine scaling, per repetition: "
               + ", ".join(f"{e:.2f}" for e in efficiency)
@@ -146,6 +151,21 @@ def _spin(calls: int) -> float:
     for _ in range(calls):
         process(_SEQ)
     return time.perf_counter() - t0
+
+
+def _run_pinned(paths: list[Path], out: Path, policy: str, pin: bool = False,
+                **options: Any) -> Any:
+    """``run_batch``; with ``pin``, this process (and the threads it starts, Rerun's writers
+    among them) held to one core: a 1-worker run otherwise borrows the idle second core."""
+    from giirs.batch import run_batch
+
+    cores = os.sched_getaffinity(0)
+    if pin:
+        os.sched_setaffinity(0, {min(cores)})
+    try:
+        return run_batch(paths, out, record=policy, progress=False, **options)
+    finally:
+        os.sched_setaffinity(0, cores)
 
 
 def _machine_ratio(pool: Any, calls: int = 30) -> float:

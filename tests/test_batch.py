@@ -227,9 +227,9 @@ def test_a_rerun_does_only_what_is_missing(tmp_path, templates):
     first = run_batch(paths, out, workers=1, progress=False, record="summary")
     assert first.n_skipped == 0 and first.n_processed == 5
     (out / "s01.result.json").unlink()  # lost
-    # s03 left incomplete: a killed writer's temporary, no record, no table row
-    (out / ".s03.result.json.host-999999-00000000.tmp").write_text("{")
-    (out / "s03.result.json").unlink()
+    # s03 left incomplete: its worker was killed after the record, before the table's part
+    # (and left a temporary of another file)
+    (out / ".s03.rrd.host-999999-00000000.tmp").write_text("{")
     table = pd.read_parquet(out / "results.parquet")
     table[table["name"] != "s03"].to_parquet(out / "results.parquet")
     again = run_batch(paths, out, workers=1, progress=False, record="summary")

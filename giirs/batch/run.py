@@ -181,7 +181,7 @@ class BatchReport:
 
 def _complete_inputs(out_dir: Path, digest: str) -> set[str]:
     """Inputs whose record in ``out_dir`` is complete for this configuration."""
-    table = results.read_results(out_dir)
+    table = results.read_results(out_dir, ["name", "status", "has_record", "config"])
     if table.empty:
         return set()
     done = table[table["has_record"].fillna(False).astype(bool)

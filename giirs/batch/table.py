@@ -31,6 +31,7 @@ from typing import Any
 
 import pandas as pd
 import pyarrow as pa
+import pyarrow.csv  # noqa: F401  (pa.csv)
 import pyarrow.parquet as pq
 
 from giirs.batch.names import STATE_FOLDER
@@ -193,16 +194,19 @@ def _part_paths(out_dir: Path) -> list[Path]:
                   and p.name.endswith(PART_SUFFIX))
 
 
-def _union(out_dir: Path) -> tuple[pa.Table, list[Path]]:
+def _union(out_dir: Path, columns: list[str] | None = None) -> tuple[pa.Table, list[Path]]:
     """The merged table and every part, deduplicated (call with the lock held)."""
     parts = _part_paths(out_dir)
+    if columns is not None:  # what deduplication needs, too
+        columns = list(dict.fromkeys([*columns, "file", "star", "finished_at", "run"]))
+    schema = SCHEMA if columns is None else pa.schema([SCHEMA.field(c) for c in columns])
     tables = []
     merged = out_dir / RESULTS_TABLE
     if merged.is_file():
-        tables.append(pq.read_table(merged, schema=SCHEMA))
-    tables += [_read_part(p) for p in parts]
+        tables.append(pq.read_table(merged, columns=columns, schema=SCHEMA).cast(schema))
+    tables += [_read_part(p).select(schema.names) for p in parts]
     if not tables:
-        return SCHEMA.empty_table(), parts
+        return schema.empty_table(), parts
     table = pa.concat_tables(tables)
     return _latest_per_file(table), parts
 
@@ -244,25 +248,31 @@ def merge(out_dir: str | os.PathLike[str]) -> pd.DataFrame:
         table, parts = _union(out_dir)
         atomic_write(out_dir / RESULTS_TABLE,
                      lambda tmp: pq.write_table(table, tmp, compression="zstd"))
-        frame = _to_pandas(table)
-        atomic_write(out_dir / RESULTS_CSV, lambda tmp: frame.to_csv(tmp, index=False))
+        atomic_write(out_dir / RESULTS_CSV, lambda tmp: pa.csv.write_csv(table, str(tmp)))
         for part in parts:
             part.unlink(missing_ok=True)
-    return frame
+    return _to_pandas(table)
 
 
-def read_results(out_dir: str | os.PathLike[str]) -> pd.DataFrame:
+def read_results(out_dir: str | os.PathLike[str],
+                 columns: list[str] | None = None) -> pd.DataFrame:
     """The table of every completed sequence in a batch output folder, parts included.
 
     What :func:`merge` would write, without writing (under the shared lock, so a merge in
     progress is waited for). Columns and types: :data:`SCHEMA` (``docs/batch.md``); integers
     and booleans as pandas' nullable types, missing floats as NaN.
+
+    Parameters
+    ----------
+    out_dir : path-like
+    columns : list of str, optional
+        Only these columns (and those that identify a row: file, star, finished_at, run).
     """
     out_dir = Path(out_dir)
     if not out_dir.is_dir():
         return _to_pandas(SCHEMA.empty_table())
     with _locked(out_dir, exclusive=False):
-        table, _ = _union(out_dir)
+        table, _ = _union(out_dir, columns)
     return _to_pandas(table)
 
 
