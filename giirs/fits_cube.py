@@ -20,6 +20,7 @@ public path.
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -29,14 +30,24 @@ try:  # astropy's C RICE decoder (cfitsio's algorithm), private: used only if pr
     from astropy.io.fits.hdu.compressed._compression import decompress_rice_1_c
 except ImportError:  # pragma: no cover - another astropy layout: the public path
     decompress_rice_1_c = None
+try:  # what astropy's C decoders raise on a damaged tile (its public path raises it too)
+    from astropy.io.fits.hdu.compressed._compression import CfitsioException
+except ImportError:  # pragma: no cover
+    CfitsioException = None
 
-__all__ = ["FAST_TILES", "compressed_shape", "is_compressed", "read_cube"]
+__all__ = ["DECODE_ERRORS", "FAST_TILES", "compressed_shape", "is_compressed", "read_cube"]
+
+#: Exceptions of a damaged compressed image, beyond ``ValueError`` and ``OSError``.
+DECODE_ERRORS: tuple[type[BaseException], ...] = (
+    (CfitsioException,) if isinstance(CfitsioException, type) else ())
 
 #: True when compressed tiles can be decoded here (else astropy's public reader decodes them).
 FAST_TILES = decompress_rice_1_c is not None
 #: Defaults of the RICE parameters when a header does not name them (FITS tiled image
 #: compression convention, as cfitsio and astropy apply them).
 RICE_BLOCKSIZE, RICE_BYTEPIX = 32, 4
+#: The values the convention allows (cfitsio writes 32 and the pixel size).
+RICE_BLOCKSIZES, RICE_BYTEPIXES = (16, 32), (1, 2, 4, 8)
 _BITPIX = {16: ">i2", 32: ">i4", -32: ">f4", -64: ">f8"}
 # The BZERO of an unsigned integer image stored as signed (FITS), per BITPIX: adding it is
 # flipping the sign bit.
@@ -123,16 +134,21 @@ def _tiles(path: Path, header: Any, offset: int, shape: tuple[int, ...]) -> np.n
         return None
     tile = [int(header.get(f"ZTILE{k}", shape[-1] if k == 1 else 1))
             for k in range(len(shape), 0, -1)]  # C order, as shape
+    blocksize, bytepix = _rice_settings(header)
+    # Values from the file: anything outside what the convention allows is astropy's to judge.
+    if (min(tile) < 1 or blocksize not in RICE_BLOCKSIZES or bytepix not in RICE_BYTEPIXES
+            or min(rows, heap_at, heap_size) < 0):
+        return None
     counts = [math.ceil(n / t) for n, t in zip(shape, tile, strict=True)]
     if rows != math.prod(counts):
         return None
-    blocksize, bytepix = _rice_settings(header)
     with open(path, "rb") as fh:
+        available = os.fstat(fh.fileno()).st_size - offset
+        if available < heap_at + heap_size:  # checked before reading: sizes are the file's
+            raise ValueError(f"truncated compressed image: {available} of "
+                             f"{heap_at + heap_size} data bytes")
         fh.seek(offset)
         data = fh.read(heap_at + heap_size)
-    if len(data) < heap_at + heap_size:
-        raise ValueError(f"truncated compressed image: {len(data)} of "
-                         f"{heap_at + heap_size} data bytes")
     table = np.frombuffer(data, dtype=descriptor, count=2 * rows).reshape(rows, 2)
     sizes, starts = table[:, 0].tolist(), (table[:, 1] + heap_at).tolist()
     if min(sizes) <= 0 or max(s + n for s, n in zip(starts, sizes, strict=True)) > len(data):

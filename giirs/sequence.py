@@ -349,7 +349,10 @@ def _read_fits(path: Path) -> Sequence:
         raise
     except fits.VerifyError as exc:  # a card astropy cannot parse, e.g. FRAMERAT= 3.0.0
         raise SequenceError(f"{where}: a header card cannot be parsed ({exc})") from exc
-    except (OSError, ValueError, TypeError, IndexError, KeyError) as exc:
+    except (OSError, ValueError, TypeError, IndexError, KeyError, ArithmeticError,
+            *fits_cube.DECODE_ERRORS) as exc:
+        # ArithmeticError: astropy's tile arithmetic on a zero ZTILEn; DECODE_ERRORS: a
+        # damaged tile
         raise SequenceError(f"{where}: unreadable or truncated FITS file ({exc})") from exc
     if frames.dtype.byteorder not in ("=", "|"):
         frames = frames.astype(frames.dtype.newbyteorder("="))

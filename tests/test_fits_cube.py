@@ -127,3 +127,25 @@ def _sequence(counts):
 
     return Sequence(frames=counts, times=np.arange(SHAPE[0]) / 3.0, los_ra=84.0, los_dec=-5.0,
                     date_obs="2017-04-12T00:00:00", seq_id="cube")
+
+
+@pytest.mark.parametrize("card, value", [("ZTILE1", 0), ("ZTILE2", -3), ("PCOUNT", 10**15),
+                                         ("ZVAL1", 0), ("ZVAL2", 3), ("THEAP", -8)])
+def test_a_hostile_compression_header_is_a_sequence_error(tmp_path, counts, card, value):
+    path = write_sequence(_sequence(counts), tmp_path / "frames.fits")
+    with fits.open(path, mode="update", disable_image_compression=True) as hdul:
+        hdul[1].header[card] = value
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(SequenceError, match="unreadable or truncated|NAXIS"):
+            read_sequence(path)
+
+
+def test_a_damaged_tile_is_a_sequence_error(tmp_path, counts):
+    path = write_sequence(_sequence(counts), tmp_path / "frames.fits")
+    data = bytearray(path.read_bytes())
+    middle = len(data) // 2
+    data[middle:middle + 4000] = bytes(4000)  # zeros inside the compressed heap
+    path.write_bytes(bytes(data))
+    with pytest.raises(SequenceError, match="unreadable or truncated"):
+        read_sequence(path)
