@@ -161,11 +161,20 @@ def _run_pinned(paths: list[Path], out: Path, policy: str, pin: bool = False,
 
     cores = os.sched_getaffinity(0)
     if pin:
-        os.sched_setaffinity(0, {min(cores)})
+        _set_affinity({min(cores)})
     try:
         return run_batch(paths, out, record=policy, progress=False, **options)
     finally:
-        os.sched_setaffinity(0, cores)
+        _set_affinity(cores)
+
+
+def _set_affinity(cores: set[int]) -> None:
+    """Every thread of this process, not only the calling one (Rerun's pools live on)."""
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setaffinity(int(tid), cores)
+        except OSError:  # a thread that ended meanwhile
+            pass
 
 
 def _machine_ratio(pool: Any, calls: int = 30) -> float:
@@ -266,48 +275,81 @@ def bench_recording_goals(seqs: list[Any], day: list[Path], tmp: Path, reps: int
     from giirs.batch import process_file
     from giirs.pipeline import process
 
-    full, null, encoder = [], [], []
+    # Wall and CPU time (this process, all its threads: Rerun encodes on its own). CPU time
+    # is what a recording costs a busy batch, whose cores have no time to spare; wall time
+    # is what a lone sequence waits when Rerun's threads find an idle core.
+    from giirs.recorder import MemoryRecorder
+
+    times: dict[str, dict[str, list[float]]] = {
+        c: {"null": [], "memory": [], "full": [], "encoder": []} for c in ("wall", "cpu")}
     originals = [s.seq_id for s in seqs]
     seqs = [s.replace(seq_id=f"full{k}") for k, s in enumerate(seqs)]
     for seq in seqs:  # warm-up, and the chunks to re-encode
         process(seq, None, viz.make_recorder("full", tmp / "full-warm"))
     chunks = {s.seq_id: list(RrdReader(tmp / "full-warm" / f"{s.seq_id}.rrd").stream())
               for s in seqs}
+
+    def encode(seq: Any, out: Path) -> None:
+        for j, chunk in enumerate(chunks[seq.seq_id]):
+            LazyChunkStream.from_iter([chunk]).write_rrd(
+                out / f"one-{j}.rrd", application_id="giirs", recording_id=f"one-{j}")
+
     for rep in range(reps):
         for k, seq in enumerate(seqs):  # in turn: the pipeline, full, Rerun's encoder
             out = tmp / f"full-{rep}-{k}"
-            null.append(_once(lambda s=seq: process(s)))
-            full.append(_once(lambda s=seq, o=out: process(s, None,
-                                                             viz.make_recorder("full", o))))
-            encoder.append(sum(_once(lambda c=c, j=j, o=out: LazyChunkStream.from_iter(
-                [c]).write_rrd(o / f"one-{j}.rrd", application_id="giirs",
-                               recording_id=f"one-{j}")) for j, c in enumerate(
-                chunks[seq.seq_id])))
-    ratios = [(f - n) / e for f, n, e in zip(full, null, encoder, strict=True)]
+            runs = {"null": lambda s=seq: process(s),
+                    "memory": lambda s=seq: process(s, None, MemoryRecorder()),
+                    "full": lambda s=seq, o=out: process(s, None, viz.make_recorder("full", o)),
+                    "encoder": lambda s=seq, o=out: encode(s, o)}
+            for name, fn in runs.items():
+                wall, cpu = _once_cpu(fn)
+                times["wall"][name].append(wall)
+                times["cpu"][name].append(cpu)
     print(f"\nfull recording, {len(seqs)} sequences x {reps}, one process, in turn "
-          f"({_load()}):")
-    for k, name in enumerate(originals):  # rows of sequence k: k, k + len(seqs), ...
-        pick = slice(k, None, len(seqs))
-        added = statistics.median(f - n for f, n in zip(full[pick], null[pick], strict=True))
-        print(f"  {name:12s} added to process(): {1e3 * added:6.1f} ms; Rerun's "
-              f"encoder alone on its chunks: {1e3 * statistics.median(encoder[pick]):5.1f} ms; "
-              f"ratio {statistics.median(ratios[pick]):.2f}")
-    print(f"  all: ratio {statistics.median(ratios):.2f} (goal <= 1.5)")
-    totals: dict[str, list[float]] = {"off": [], "failures": []}
+          f"({_load()}): added to process() / Rerun's encoder alone on the same chunks")
+    for clock, t in times.items():
+        ratios = [(f - n) / e for f, n, e in zip(t["full"], t["null"], t["encoder"],
+                                                  strict=True)]
+        cells = []
+        for k, name in enumerate(originals):  # rows of sequence k: k, k + len(seqs), ...
+            pick = slice(k, None, len(seqs))
+            added = statistics.median(f - n for f, n in zip(t["full"][pick], t["null"][pick],
+                                                            strict=True))
+            enc = statistics.median(t["encoder"][pick])
+            cells.append(f"{name} {1e3 * added:.0f} / {1e3 * enc:.0f} ms = "
+                         f"{statistics.median(ratios[pick]):.2f}")
+        print(f"  {clock:4s}: " + "; ".join(cells)
+              + f"; all {statistics.median(ratios):.2f} (goal <= 1.5)")
+        parts = {k: statistics.median(v) for k, v in t.items()}
+        print(f"        of which the pipeline's full-frame intermediates (MemoryRecorder) "
+              f"{1e3 * (parts['memory'] - parts['null']):.0f} ms, the encoder "
+              f"{1e3 * parts['encoder']:.0f} ms, the rest (viz's conversions, the SDK) "
+              f"{1e3 * (parts['full'] - parts['memory'] - parts['encoder']):.0f} ms")
+    totals: dict[str, dict[str, list[float]]] = {c: {"off": [], "failures": []}
+                                                 for c in ("wall", "cpu")}
     fulls = 0
     for rep in range(reps):
         for policy in ("off", "failures"):
             out = tmp / f"day-{policy}-{rep}"
-            t0 = time.perf_counter()
-            for path in day:
-                process_file(path, out, None, policy)
-            totals[policy].append(time.perf_counter() - t0)
+            wall, cpu = _once_cpu(lambda o=out, p=policy: [process_file(f, o, None, p)
+                                                           for f in day])
+            totals["wall"][policy].append(wall)
+            totals["cpu"][policy].append(cpu)
             if policy == "failures":
                 fulls = sum(1 for p in out.glob("*.rrd") if p.stat().st_size > 1_000_000)
-    off, fail = statistics.median(totals["off"]), statistics.median(totals["failures"])
-    print(f"  the day ({len(day)} files) end to end, one process: off {off:.2f} s, failures "
-          f"{fail:.2f} s (+{100 * (fail / off - 1):.1f} %, goal <= 10 %); {fulls} recorded in "
-          f"full, at ~{1e3 * statistics.median(full):.0f} ms each with the second run")
+    print(f"  the day ({len(day)} files) end to end, one process, {fulls} of them recorded in "
+          "full by failures:")
+    for clock, t in totals.items():
+        off, fail = statistics.median(t["off"]), statistics.median(t["failures"])
+        print(f"  {clock:4s}: off {off:.2f} s, failures {fail:.2f} s "
+              f"(+{100 * (fail / off - 1):.1f} %, goal <= 10 %)")
+
+
+def _once_cpu(fn: Any) -> tuple[float, float]:
+    """Wall and CPU seconds (all threads of this process) of one call."""
+    w0, c0 = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - w0, time.process_time() - c0
 
 
 def main() -> None:

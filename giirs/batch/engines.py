@@ -26,6 +26,7 @@ from __future__ import annotations
 import collections
 import concurrent.futures as cf
 from collections.abc import Callable, Iterator
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Protocol
 
 from giirs.batch.work import FileOutcome, Task, TaskReport, run_task
@@ -104,7 +105,7 @@ class PoolEngine:
                 task = running.pop(future)
                 try:
                     yield task, future.result()
-                except cf.process.BrokenProcessPool:
+                except BrokenProcessPool:
                     broken = True
                     yield task, WorkerDied("a worker process ended abruptly (killed, or out "
                                            "of memory)")

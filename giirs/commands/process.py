@@ -63,7 +63,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "must see the inputs and --out at the same paths); default: this "
                         "machine")
     p.add_argument("--chunk", type=positive_int, default=None, metavar="N",
-                   help="sequences per task (default: up to 16, fewer for small runs)")
+                   help="sequences per task (default: up to 16, shrinking to 1 as the run "
+                        "ends)")
     p.add_argument("--force", action="store_true",
                    help="process every input again, even those whose result is complete")
 
