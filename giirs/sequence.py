@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import gzip
 import os
+import warnings
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -308,6 +309,16 @@ def _image_hdu(hdul: Any) -> tuple[int, tuple[int, ...]] | None:
 
 
 def _read_fits(path: Path) -> Sequence:
+    from astropy.io import fits
+
+    with warnings.catch_warnings():
+        # A card astropy cannot parse (FRAMERAT= 3.0.0x) comes as its text, which the
+        # contract refuses naming the keyword; astropy's warning about it is not repeated.
+        warnings.simplefilter("ignore", fits.verify.VerifyWarning)
+        return _read_fits_checked(path)
+
+
+def _read_fits_checked(path: Path) -> Sequence:
     from astropy.io import fits
 
     where = str(path)

@@ -293,7 +293,9 @@ def test_a_dask_cluster_survives_a_killed_worker_and_a_corrupted_input(tmp_path,
     assert report.statuses["invalid"] == 1 and report.n_processed == 25
     # The killed worker's temporaries (if any) are all that is left; the next run removes them.
     assert all(f"-{killed['pid']}-" in p.name for p in leftovers(out))
-    rerun = run_batch([*paths, corrupt], out, workers=1, progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # astropy warns of the truncation
+        rerun = run_batch([*paths, corrupt], out, workers=1, progress=False)
     assert rerun.n_skipped == 24 and rerun.n_processed == 1  # only the invalid one again
     assert not leftovers(out)
 

@@ -133,10 +133,10 @@ def _sequence(counts):
                                          ("ZVAL1", 0), ("ZVAL2", 3), ("THEAP", -8)])
 def test_a_hostile_compression_header_is_a_sequence_error(tmp_path, counts, card, value):
     path = write_sequence(_sequence(counts), tmp_path / "frames.fits")
-    with fits.open(path, mode="update", disable_image_compression=True) as hdul:
-        hdul[1].header[card] = value
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("ignore")  # astropy warns of the cards it is made to write
+        with fits.open(path, mode="update", disable_image_compression=True) as hdul:
+            hdul[1].header[card] = value
         with pytest.raises(SequenceError, match="unreadable or truncated|NAXIS"):
             read_sequence(path)
 
