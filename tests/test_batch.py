@@ -270,7 +270,7 @@ def test_a_dask_cluster_survives_a_killed_worker_and_a_corrupted_input(tmp_path,
     out = tmp_path / "out"
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=None, silence_logs=50) as cluster, \
-            distributed.Client(cluster) as client:
+            distributed.Client(cluster, set_as_default=False) as client:  # as the CLI has none
         pids = client.run(os.getpid)
         killed = {}
 

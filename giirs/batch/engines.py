@@ -167,7 +167,7 @@ class DaskEngine:
 
         window = IN_FLIGHT_PER_WORKER * self.workers
         running: dict[Any, Task] = {}
-        pending = as_completed()
+        pending = as_completed(loop=self.client.loop)  # this client's, not a default one
         while queue or running:
             while queue and len(running) < window:
                 task = queue.popleft()
