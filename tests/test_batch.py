@@ -406,3 +406,43 @@ def test_a_file_that_kills_its_worker_is_isolated_and_given_up(tmp_path, templat
     # twice as a task of 4, then alone twice; its companions once more each, alone
     assert sum(poison in a for a in attempts) == 4 and max(map(len, attempts)) == 4
     assert report.failures == [(poison, "error", dead["reason"].iloc[0])]
+
+
+@pytest.mark.slow  # ~20 s: three command-line processes start and stop (the engine's path
+# is tested by the LocalCluster test above, also without a default client)
+def test_the_readme_cluster_recipe_runs(tmp_path):
+    """``dask scheduler``, ``dask worker --nworkers 2 --nthreads 1``, ``giirs process
+    --scheduler``, as README.md says, on this machine's loopback."""
+    distributed = pytest.importorskip("distributed")
+    dask = Path(sys.executable).with_name("dask")
+    if not dask.exists():
+        pytest.skip("no dask command beside this Python")
+    address_file = tmp_path / "scheduler.json"
+    procs = [subprocess.Popen([str(dask), "scheduler", "--host", "127.0.0.1", "--port", "0",
+                               "--no-dashboard", "--scheduler-file", str(address_file)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        end = time.monotonic() + 60
+        while not address_file.exists() and time.monotonic() < end:
+            time.sleep(0.05)
+        procs.append(subprocess.Popen(
+            [str(dask), "worker", "--scheduler-file", str(address_file), "--nworkers", "2",
+             "--nthreads", "1", "--no-dashboard"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        address = json.loads(address_file.read_text())["address"]
+        with distributed.Client(address, set_as_default=False) as client:
+            client.wait_for_workers(2, timeout=120)
+        out = tmp_path / "out"
+        files = [SAMPLE / "two_stars.fits", SAMPLE / "empty.fits"]
+        done = subprocess.run(
+            [sys.executable, "-m", "giirs.cli", "process", *map(str, files), "--out", str(out),
+             "--scheduler", address, "--record", "off", "--no-progress"],
+            capture_output=True, text=True, timeout=180)
+        assert done.returncode == 0, done.stderr
+        assert "(2 workers, dask)" in done.stdout
+        check_complete(out, files)
+    finally:
+        for proc in reversed(procs):
+            proc.terminate()
+        for proc in procs:
+            proc.wait(timeout=30)
