@@ -345,7 +345,8 @@ def _read_fits_checked(path: Path) -> Sequence:
             # Only the contract's keywords: astropy parses a card's value when it is read,
             # and the other cards (BZERO, CHECKSUM, COMMENT, ...) are not needed.
             hdr = _keywords(hdul[0].header)
-            hdr.update(_keywords(hdul[index].header))
+            if index:  # the cube's own HDU: its keywords win
+                hdr.update(_keywords(hdul[index].header))
             times = None
             if "TIMES" in hdul:
                 rows = hdul["TIMES"].header.get("NAXIS2")
