@@ -1,10 +1,10 @@
 """The results table of a batch: one row per sequence and star, the union of every run.
 
 The per-sequence result records (``<name>.result.json``) are the outputs; the table lists
-them. Every batch task writes the rows of the inputs it finished as one *part*, a small Arrow
-IPC file ``<out>/.giirs/parts/part-<run>-<task>-<writer>.arrow`` (written and read several
-times faster than Parquet for a few rows; the merged table is Parquet), written under a name
-unique to its writer and renamed into place, after the records it lists. No writer ever
+them. Every batch task writes the rows of the inputs it finished as one *part*, a small
+Arrow IPC file ``<out>/.giirs/parts/part-<run>-<task>-<writer>.arrow`` (cheaper than Parquet
+to write and read for a few rows, ``docs/batch.md``; the merged table is Parquet), written
+under a name unique to its writer and renamed into place, after the records it lists. No writer ever
 rewrites another's part, so any number of workers and concurrent batches add rows without
 touching each other. :func:`merge` folds the parts into ``<out>/results.parquet`` and
 ``<out>/results.csv`` (atomic renames) under an exclusive lock of ``<out>/.giirs/lock`` and

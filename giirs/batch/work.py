@@ -63,8 +63,8 @@ def process_recorded(sequence: Sequence, config: PipelineConfig | None, record: 
     result = process(sequence, config, recorder)
     if getattr(recorder, "wants_full", False):
         # The full file replaces the summary one. Renaming over an existing file makes ext4
-        # write the new one out first (~8 ms for a full file); the summary is gone for that
-        # moment, while the sequence is not complete before its record is written anyway.
+        # write the new one out first; the summary is gone for that moment, while the
+        # sequence is not complete before its record is written anyway.
         if getattr(recorder, "path", None) is not None:
             recorder.path.unlink(missing_ok=True)
         process(sequence, config, make_recorder("full", out_dir, result=result, name=name))
