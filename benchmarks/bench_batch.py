@@ -352,6 +352,43 @@ def _once_cpu(fn: Any) -> tuple[float, float]:
     return time.perf_counter() - w0, time.process_time() - c0
 
 
+def bench_table(tmp: Path, n: int = 117_000, parts: int = 100) -> None:
+    """The results table of a month (~117,000 sequences): its size, a merge of ``parts`` new
+    parts of 16 rows into it, and the read a resume makes."""
+    import datetime as dt
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from giirs.batch import table
+
+    out = tmp / "table"
+    out.mkdir()
+    rng = np.random.default_rng(0)
+    names = [f"seq_{k:07d}" for k in range(n)]
+    columns: dict[str, Any] = {c: [None] * n for c in table.SCHEMA.names}
+    columns.update(
+        file=[f"/data/2026-04/{k // 3850:02d}/{name}.fits" for k, name in enumerate(names)],
+        name=names, sequence=names, status=["ok"] * n, reason=[""] * n, has_record=[True] * n,
+        star=[0] * n, n_stars=[1] * n, is_target=[True] * n, method=["psf"] * n,
+        date_obs=["2026-04-01T00:00:00.000"] * n, recording=[f"{m}.rrd" for m in names],
+        config=["d19c9afcf6aa"] * n, run=["20260401T000000-abcdef"] * n, host=["node01"] * n,
+        finished_at=[dt.datetime.now(dt.UTC)] * n)
+    for c in ("x0", "vx", "y0", "vy", "t_ref", "residual_rms", "flux", "elapsed_ms", "file_ms"):
+        columns[c] = rng.normal(100, 10, n).tolist()
+    whole = pa.Table.from_pydict(columns, schema=table.SCHEMA)
+    pq.write_table(whole, out / table.RESULTS_TABLE, compression="zstd")
+    size = (out / table.RESULTS_TABLE).stat().st_size
+    new = whole.slice(0, 16 * parts).to_pylist()
+    for k in range(parts):
+        table.write_part(out, new[16 * k:16 * (k + 1)], "bench", k)
+    merge_s = _once(lambda: table.merge(out))
+    resume_s = _once(lambda: table.read_results(out, ["name", "status", "has_record", "config"]))
+    print(f"\nresults table of {n} sequences: {size / 1e6:.1f} MB Parquet, "
+          f"{(out / table.RESULTS_CSV).stat().st_size / 1e6:.1f} MB CSV; merging {parts} parts "
+          f"into it {merge_s:.2f} s; the resume's read {resume_s:.2f} s ({_load()})")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--days", type=int, default=2, help="simulated days (default 2)")
@@ -372,6 +409,7 @@ def main() -> None:
         sample = [read_sequence(p) for p in paths[:: max(1, len(paths) // 6)][:6]]
         bench_stages(sample, tmp, args.reps + 2)
         bench_recording_goals(sample[:3], paths[:48], tmp, args.reps)
+        bench_table(tmp)
 
 
 if __name__ == "__main__":
