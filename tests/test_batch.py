@@ -130,6 +130,7 @@ def test_the_command_takes_a_list_file_and_a_pattern(tmp_path, templates, capsys
     printed = capsys.readouterr().out
     assert "status: ok 2" in printed and "sequences/s" in printed and "ok 2 of 2" in printed
     assert main(["process", "--out", str(out)]) == 2
+    assert main(["process", str(paths[0]), "--workers", "2", "--scheduler", "tcp://x:1"]) == 2
 
 
 # ----------------------------------------------------------------------------- names

@@ -46,7 +46,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "rest. A file that breaks the input contract is listed as invalid with the reason and "
         "the run goes on. Exit code 0 when every file was processed, 1 if any file was invalid "
         "or any sequence ended in error, 2 for a usage error (no input, an output folder that "
-        "is a file or not writable).",
+        "is a file or not writable, a Dask scheduler that does not answer).",
     )
     p.add_argument("inputs", nargs="*", type=Path, metavar="SEQ",
                    help=f"sequence files ({', '.join(SEQUENCE_SUFFIXES)}), folders of them, or "
@@ -80,6 +80,10 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.inputs and not args.files_from:
         print("giirs process: no input given (SEQ ... or --files-from LIST)", file=sys.stderr)
+        return 2
+    if args.scheduler is not None and args.workers is not None:
+        print("giirs process: --workers is for this machine; with --scheduler the cluster's "
+              "workers run the tasks (give one or the other)", file=sys.stderr)
         return 2
     try:
         paths = find_sequences(args.inputs, recursive=args.recursive,
