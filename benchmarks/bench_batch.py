@@ -12,7 +12,9 @@ beside them):
    local process pool, and 2 on a Dask ``LocalCluster`` (started once; its start and stop
    are timed apart), each into a new output folder. The engine's overhead per sequence is
    ``workers x wall - sum of the files' own times`` over the sequences: everything that is
-   not reading, processing, recording and writing a file (start, tasks, table parts, merge).
+   not reading, processing, recording and writing a file (start, tasks, table parts, merge);
+   the workers' CPU time per file (all their threads) shows whether two workers do more work
+   per file than one or only wait longer.
 2. **Stages of one file** (in this process): read, ``process()``, the summary recording, the
    result record, for plain, RICE-per-frame and RICE-per-row FITS; end to end against
    ``process()`` alone, and the floor of reading (the RICE decoder alone).
@@ -75,7 +77,7 @@ def bench_engines(paths: list[Path], tmp: Path, reps: int, policies: list[str]) 
     for policy in policies:
         stats: dict[str, dict[str, list[float]]] = {
             m: {"rate": [], "over": [], "steady": [], "file": [], "task": [], "fixed": [],
-                "tail": []}
+                "tail": [], "cpu": []}
             for m in modes}
         ceiling = []
         for rep in range(reps + 1):  # the first repetition warms every mode up
@@ -96,12 +98,14 @@ def bench_engines(paths: list[Path], tmp: Path, reps: int, policies: list[str]) 
                     stats[name]["tail"].append(report.tail_seconds)
                     stats[name]["fixed"].append(report.start_seconds + report.merge_seconds)
                     stats[name]["file"].append(report.file_seconds / n)
+                    stats[name]["cpu"].append(report.cpu_seconds / n)
                     stats[name]["task"].append((report.task_seconds - report.file_seconds) / n)
                 shutil.rmtree(out)
         print(f"\n--record {policy}: median over {reps} ({_load()})")
         print(f"  {'mode':30s} {'seq/s':>7s} {'x 1 worker':>10s} {'file ms':>8s} "
               f"{'overhead ms/seq':>15s} {'of file':>8s} {'steady ms/seq':>13s} "
-              f"{'of file':>8s} {'in tasks':>9s} {'start+merge s':>13s} {'tail s':>7s}")
+              f"{'of file':>8s} {'in tasks':>9s} {'start+merge s':>13s} {'tail s':>7s} "
+              f"{'CPU ms/file':>11s}")
         base = statistics.median(stats["1 worker (this process)"]["rate"])
         for name, s in stats.items():
             rate, over = statistics.median(s["rate"]), statistics.median(s["over"])
@@ -110,7 +114,8 @@ def bench_engines(paths: list[Path], tmp: Path, reps: int, policies: list[str]) 
             print(f"  {name:30s} {rate:7.2f} {rate / base:10.2f} {1e3 * per_file:8.2f} "
                   f"{1e3 * over:15.2f} {100 * over / per_file:7.1f}% {1e3 * steady:13.2f} "
                   f"{100 * steady / per_file:7.1f}% {1e3 * statistics.median(s['task']):9.2f} "
-                  f"{statistics.median(s['fixed']):13.2f} {statistics.median(s['tail']):7.2f}")
+                  f"{statistics.median(s['fixed']):13.2f} {statistics.median(s['tail']):7.2f} "
+                  f"{1e3 * statistics.median(s['cpu']):11.2f}")
         rates = stats["2 workers, process pool"]["rate"]
         ones = stats["1 worker (this process)"]["rate"]
         ratios = [a / b for a, b in zip(rates, ones, strict=True)]

@@ -132,6 +132,8 @@ class BatchReport:
         Sum of the files' own times in the workers (read to written).
     task_seconds : float
         Sum of the tasks' times in the workers (files and table parts).
+    cpu_seconds : float
+        Sum of the workers' CPU time during their tasks (all their threads).
     start_seconds, merge_seconds : float
         Of ``wall_seconds``: before the first task was handed out (inputs, clean-up, resume,
         engine) and merging the table (a run's fixed costs, the rest scales with its files).
@@ -157,6 +159,7 @@ class BatchReport:
     wall_seconds: float = 0.0
     file_seconds: float = 0.0
     task_seconds: float = 0.0
+    cpu_seconds: float = 0.0
     start_seconds: float = 0.0
     merge_seconds: float = 0.0
     tail_seconds: float = 0.0
@@ -320,6 +323,7 @@ def _account(report: BatchReport, task_report: TaskReport, rows: list[dict[str, 
     report.warnings += task_report.warnings
     report.file_seconds += task_report.file_seconds
     report.task_seconds += task_report.task_seconds
+    report.cpu_seconds += task_report.cpu_seconds
     rows += task_report.rows
 
 

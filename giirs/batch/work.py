@@ -208,6 +208,8 @@ class TaskReport:
         Where it ran.
     started_at, ended_at : float
         Wall-clock times (``time.time()``) of the task's start and end in the worker.
+    cpu_seconds : float
+        CPU time of the worker process (all its threads) during the task.
     """
 
     index: int
@@ -221,6 +223,7 @@ class TaskReport:
     pid: int = 0
     started_at: float = 0.0
     ended_at: float = 0.0
+    cpu_seconds: float = 0.0
 
 
 def _config(task: Task) -> PipelineConfig | None:
@@ -250,7 +253,7 @@ def run_task(task: Task, on_file: Callable[[FileOutcome], None] | None = None) -
     -------
     TaskReport
     """
-    started, started_at = time.perf_counter(), time.time()
+    started, started_at, cpu = time.perf_counter(), time.time(), time.process_time()
     config = _config(task)
     rows: list[dict[str, Any]] = []
     statuses, failures, warnings = [], [], []
@@ -271,4 +274,5 @@ def run_task(task: Task, on_file: Callable[[FileOutcome], None] | None = None) -
         rows = []
     return TaskReport(task.index, tuple(statuses), tuple(failures), tuple(warnings),
                       file_seconds, time.perf_counter() - started, tuple(rows),
-                      socket.gethostname(), os.getpid(), started_at, time.time())
+                      socket.gethostname(), os.getpid(), started_at, time.time(),
+                      time.process_time() - cpu)
