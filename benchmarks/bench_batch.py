@@ -229,6 +229,7 @@ def bench_stages(seqs: list[Any], tmp: Path, reps: int) -> None:
           f"({_load()}):")
     print(f"  {'file':15s} {'read':>6s} {'process':>8s} {'summary':>8s} {'record':>7s} "
           f"{'end to end':>10s} {'/ process()':>11s}   read = decode floor + rest")
+    shares: list[str] = []
     for kind, paths in kinds.items():
         parts: dict[str, list[float]] = {k: [] for k in ("read", "process", "summary", "json",
                                                          "e2e", "floor")}
@@ -252,6 +253,13 @@ def bench_stages(seqs: list[Any], tmp: Path, reps: int) -> None:
         print(f"  {kind:15s} {med['read']:6.2f} {med['process']:8.2f} {med['summary']:8.2f} "
               f"{med['json']:7.2f} {med['e2e']:10.2f} {statistics.median(ratios):10.2f}x   "
               f"{med['floor']:.2f} + {med['read'] - med['floor']:.2f}")
+        rest = med["e2e"] - sum(med[k] for k in ("read", "process", "summary", "json"))
+        shares.append(f"  {kind:15s} " + ", ".join(
+            f"{label} {100 * med[key] / med['e2e']:.0f} %" for key, label in (
+                ("read", "read"), ("process", "process()"), ("summary", "summary recording"),
+                ("json", "record"))) + f", the rest {100 * rest / med['e2e']:.0f} %")
+    print("  shares of the end-to-end time:")
+    print("\n".join(shares))
 
 
 def _once(fn: Any) -> float:
