@@ -14,13 +14,14 @@ from __future__ import annotations
 import dataclasses
 import gzip
 import os
+import warnings
 import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from giirs import instrument
+from giirs import fits_cube, instrument
 from giirs.contract import (
     FIELD_KEYS,
     HEADER_KEYS,
@@ -213,6 +214,11 @@ def read_sequence(path: str | os.PathLike[str]) -> Sequence:
         If the file is missing, unreadable, truncated or breaks the input contract
         (``giirs.contract``): the message names the file and the keyword or the problem. A
         cube whose declared shape is refused is not decompressed.
+
+    Notes
+    -----
+    A FITS cube is decoded by :mod:`giirs.fits_cube` (plain images memory-mapped, RICE tiles
+    of any shape in one pass) or, for other codecs and scalings, by astropy.
     """
     path = Path(path)
     if not path.is_file():
@@ -288,32 +294,59 @@ def _declared_shape(header: Any, where: str) -> tuple[int, ...]:
     return tuple(naxis)
 
 
+def _image_hdu(hdul: Any) -> tuple[int, tuple[int, ...]] | None:
+    """Index and declared shape (C order) of the first 3-D image, plain or tile-compressed."""
+    from astropy.io import fits
+
+    for index, hdu in enumerate(hdul):
+        header = hdu.header
+        if isinstance(hdu, fits.BinTableHDU) and fits_cube.is_compressed(header):
+            if header.get("ZNAXIS", 0) == 3:
+                return index, fits_cube.compressed_shape(header)
+        elif isinstance(hdu, (fits.PrimaryHDU, fits.ImageHDU)) and header.get("NAXIS", 0) == 3:
+            return index, _declared_shape(header, "")
+    return None
+
+
 def _read_fits(path: Path) -> Sequence:
+    from astropy.io import fits
+
+    with warnings.catch_warnings():
+        # A card astropy cannot parse (FRAMERAT= 3.0.0x) comes as its text, which the
+        # contract refuses naming the keyword; astropy's warning about it is not repeated.
+        warnings.simplefilter("ignore", fits.verify.VerifyWarning)
+        return _read_fits_checked(path)
+
+
+def _read_fits_checked(path: Path) -> Sequence:
     from astropy.io import fits
 
     where = str(path)
     try:
-        with fits.open(path, memmap=False) as hdul:
-            image_hdu = None
-            for hdu in hdul:
-                if isinstance(hdu, (fits.PrimaryHDU, fits.ImageHDU, fits.CompImageHDU)) and (
-                    hdu.header.get("NAXIS", 0) == 3
-                ):
-                    image_hdu = hdu
-                    break
-            if image_hdu is None:
+        # Compressed images as their tile tables: giirs.fits_cube decodes them (or says that
+        # astropy must), and a plain cube is memory-mapped there.
+        with fits.open(path, memmap=False, disable_image_compression=True) as hdul:
+            try:
+                found = _image_hdu(hdul)
+            except (KeyError, TypeError, ValueError) as exc:
+                raise SequenceError(f"{where}: image header has no usable NAXISn ({exc})") \
+                    from exc
+            if found is None:
                 shapes = [getattr(h, "shape", None) for h in hdul]
                 raise SequenceError(
                     f"{where}: no 3-D image HDU holding the frame cube (HDUs: {shapes})"
                 )
+            index, declared = found
             # The declared size, before the data is read or decompressed.
-            declared = _declared_shape(image_hdu.header, where)
             check_cube_shape(declared, where)
-            # np.array, not np.asarray: handing out the HDU's own decoded array measured
-            # slower over repeated reads than this copy
-            frames = np.array(image_hdu.data)
-            hdr = dict(hdul[0].header)
-            hdr.update({k: v for k, v in image_hdu.header.items() if k in HEADER_KEYS})
+            frames = fits_cube.read_cube(path, hdul, index, declared)
+            if frames is None:
+                frames = _astropy_cube(path, hdul, index)
+            # Only the contract's keywords: astropy parses a card's value when it is read,
+            # and the other cards (BZERO, CHECKSUM, COMMENT, ...) are not needed.
+            hdr = _keywords(hdul[0].header)
+            if index:  # the cube's own HDU: its keywords win
+                hdr.update(_keywords(hdul[index].header))
             times = None
             if "TIMES" in hdul:
                 rows = hdul["TIMES"].header.get("NAXIS2")
@@ -328,11 +361,29 @@ def _read_fits(path: Path) -> Sequence:
         raise
     except fits.VerifyError as exc:  # a card astropy cannot parse, e.g. FRAMERAT= 3.0.0
         raise SequenceError(f"{where}: a header card cannot be parsed ({exc})") from exc
-    except (OSError, ValueError, TypeError, IndexError, KeyError) as exc:
+    except (OSError, ValueError, TypeError, IndexError, KeyError, ArithmeticError,
+            *fits_cube.DECODE_ERRORS) as exc:
+        # ArithmeticError: astropy's tile arithmetic on a zero ZTILEn; DECODE_ERRORS: a
+        # damaged tile
         raise SequenceError(f"{where}: unreadable or truncated FITS file ({exc})") from exc
     if frames.dtype.byteorder not in ("=", "|"):
         frames = frames.astype(frames.dtype.newbyteorder("="))
     return _from_header(frames, hdr, times, path)
+
+
+def _keywords(header: Any) -> dict[str, Any]:
+    """The :data:`giirs.contract.HEADER_KEYS` a FITS header holds, as astropy reads them."""
+    return {key: header[key] for key in HEADER_KEYS if key in header}
+
+
+def _astropy_cube(path: Path, hdul: Any, index: int) -> np.ndarray:
+    """The cube as astropy's own reader gives it (files giirs.fits_cube leaves to it)."""
+    from astropy.io import fits
+
+    if not fits_cube.is_compressed(hdul[index].header):
+        return np.array(hdul[index].data)
+    with fits.open(path, memmap=False) as full:  # the same HDUs, decompressing this time
+        return np.array(full[index].data)
 
 
 def write_sequence(
@@ -394,9 +445,9 @@ def _write_fits(sequence: Sequence, tmp: Path, compress: bool, gzipped: bool = F
     hdus: list[Any] = [primary]
     frames = sequence.frames
     if compress and frames.dtype.kind in "iu":
-        # One tile per frame: astropy decodes tile by tile in a Python loop, and with its
-        # default (one tile per image row: 6144 for 24 x 256 rows) decoding a sequence took
-        # ~77 ms, against ~22 ms with 24 tiles; the file is ~5 % smaller too.
+        # One tile per frame rather than astropy's default of one per image row (6144 for
+        # 24 x 256 rows): the file is ~5 % smaller, and readers that loop over tiles in
+        # Python (astropy's own) decode it far faster (giirs.fits_cube reads either fast).
         hdus.append(fits.CompImageHDU(frames, compression_type="RICE_1", name="FRAMES",
                                       tile_shape=(1, *frames.shape[1:])))
     else:
