@@ -30,7 +30,7 @@ from scipy.linalg.lapack import dposv  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
 from giirs import fit as fit_module  # noqa: E402
-from giirs import instrument, noise  # noqa: E402
+from giirs import instrument, noise, track_model  # noqa: E402
 from giirs.detection.stack_image import BINOMIAL, binomial_smooth  # noqa: E402
 from giirs.fit import LineFit, PsfFitConfig, fit_track_psf  # noqa: E402
 from giirs.fusion import comoving_stack  # noqa: E402
@@ -114,19 +114,19 @@ def _psf_fit_rows(repeat: int) -> list[tuple[str, float, float, float]]:
     cube += rng.normal(0, 4.0, cube.shape)
     nan = np.full(24, np.nan)
     seed = LineFit(9.65, v * 1.01, 2.27, 0.0, t_ref, np.ones(24, bool), nan, nan, 0.0)
-    config = PsfFitConfig(exposure=1 / 3, fit_background=False)
-    model = fit_module._TrackModel(cube, np.ones((20, 5), bool), 0, 0, times - t_ref, config, 4.0)
+    config = PsfFitConfig(exposure=1 / 3, fit_background=False, psf_mode="fixed")
+    model = track_model.TrackModel(cube, np.ones((20, 5), bool), 0, 0, times - t_ref, config, 4.0)
     model.select(np.ones(24, bool))
     p0 = np.array([seed.x0, seed.vx, seed.y0, seed.vy])
 
     def gauss_newton():
         model._cache = None
-        return fit_module._gauss_newton(model, p0, config)[0]
+        return track_model.gauss_newton(model, p0, config)[0]
 
     def minpack():
         model._cache = None
         return least_squares(model.residuals, p0, jac=model.jacobian, method="lm",
-                             x_scale=fit_module._PARAM_SCALE).x
+                             x_scale=track_model.PARAM_SCALE[:4]).x
 
     gn, lm = gauss_newton(), minpack()
     whole = fit_track_psf(cube, times, seed, noise_sigma=4.0, config=config)

@@ -27,7 +27,7 @@ from scipy.special import ellipe
 
 from giirs import instrument
 from giirs.geometry import pixel_edges, pixel_index
-from giirs.psf import STAMP_HALF_WIDTH_PX, profile_and_derivative
+from giirs.psf import STAMP_HALF_WIDTH_PX, profile_derivatives
 from giirs.result import StarResult, track_positions
 
 __all__ = [
@@ -194,6 +194,8 @@ def trajectory_crlb(
     quantized: bool = True,
     fixed_noise: str = "unknown",
     flux: str = "known",
+    psf: str = "known",
+    sigma_y_psf: float | None = None,
     half_width: int = STAMP_HALF_WIDTH_PX,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Cramer-Rao bound of the per-frame position of a star on a straight track.
@@ -230,6 +232,12 @@ def trajectory_crlb(
         background is given, a lower (unreachable in practice) bound.
     flux : {"known", "free"}
         Whether the per-frame energies E_i are known or nuisance parameters.
+    psf : {"known", "free", "free_xy"}
+        Whether the PSF width is known (the known-PSF bound), one nuisance parameter (a
+        circular Gaussian of unknown width: the bound of the per-sequence estimate,
+        ``PsfFitConfig(psf_mode="estimate")``), or two (unknown x and y widths).
+    sigma_y_psf : float, optional
+        A y width different from ``sigma_psf`` (elliptical PSF), pixels.
     half_width : int
         The pixel grid spans the track +- half_width pixels (4: the spot's energy beyond is
         negligible).
@@ -241,8 +249,10 @@ def trajectory_crlb(
     covariance : ndarray, shape (4, 4)
         Bound on the covariance of (x0, vx, y0, vy).
     """
-    if fixed_noise not in ("unknown", "known") or flux not in ("known", "free"):
-        raise ValueError("fixed_noise must be 'unknown' or 'known', flux 'known' or 'free'")
+    if fixed_noise not in ("unknown", "known") or flux not in ("known", "free") or psf not in (
+            "known", "free", "free_xy"):
+        raise ValueError("fixed_noise must be 'unknown' or 'known', flux 'known' or 'free', psf "
+                         "'known', 'free' or 'free_xy'")
     times = np.asarray(times, dtype=float)
     n = times.size
     vx = float(instrument.drift_velocity(0.0)) if vx is None else float(vx)
@@ -260,13 +270,20 @@ def trajectory_crlb(
     c0 = pixel_index(float(yc.min())) - half_width
     n_rows = pixel_index(float(xc.max())) + half_width + 1 - r0
     n_cols = pixel_index(float(yc.max())) + half_width + 1 - c0
-    px, dpx = profile_and_derivative(xc, vx * exposure, pixel_edges(r0, n_rows)[None], sigma_psf)
-    py, dpy = profile_and_derivative(yc, 0.0, pixel_edges(c0, n_cols)[None], sigma_psf)
+    sigma_y = sigma_psf if sigma_y_psf is None else sigma_y_psf
+    px, dpx, spx = profile_derivatives(xc, vx * exposure, pixel_edges(r0, n_rows)[None],
+                                       sigma_psf)
+    py, dpy, spy = profile_derivatives(yc, 0.0, pixel_edges(c0, n_cols)[None], sigma_y)
     e = energy[:, None, None]
     dmu_dx = (e * dpx[:, :, None] * py[:, None, :]).reshape(n, -1)
     dmu_dy = (e * px[:, :, None] * dpy[:, None, :]).reshape(n, -1)
     t2 = tt[:, None]
     grads = [dmu_dx, t2 * dmu_dx, dmu_dy, t2 * dmu_dy]
+    if psf != "known":
+        ds_x = (e * spx[:, :, None] * py[:, None, :]).reshape(n, -1)
+        ds_y = (e * px[:, :, None] * spy[:, None, :]).reshape(n, -1)
+        # one circular width moves both axes' widths together (in proportion if elliptical)
+        grads += [ds_x + (sigma_y / sigma_psf) * ds_y] if psf == "free" else [ds_x, ds_y]
     if flux == "free":
         stamp = (px[:, :, None] * py[:, None, :]).reshape(n, -1)
         for i in range(n):

@@ -15,18 +15,17 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.linalg.lapack import dposv
-from scipy.optimize import least_squares
+from scipy.stats import chi2 as chi2_distribution
 
 from giirs import instrument
-from giirs.geometry import pixel_edges, pixel_index
+from giirs.geometry import pixel_index
 from giirs.noise_stats import region_level_varies
-from giirs.psf import profile_and_derivative
 from giirs.result import TrajectoryFit
 from giirs.robust import MAD_TO_SIGMA, median
+from giirs.track_model import PSF_MODES, TrackModel, gauss_newton, psf_parameter_count
 
 __all__ = ["LineFit", "fit_track_lsf", "PsfFitConfig", "PsfTrackFit", "fit_track_psf",
-           "FIT_ROW_MARGIN_PX", "MIN_LINE_FRAMES"]
+           "FIT_ROW_MARGIN_PX", "MIN_LINE_FRAMES", "MISFIT_P_VALUE", "PSF_MODES"]
 
 #: Fewest frames a line fit (Eq. 13-14) is made from: two points always lie on a line.
 MIN_LINE_FRAMES = 3
@@ -40,17 +39,10 @@ MIN_NOISE_SIGMA = 1e-6
 OUTLIER_OVER_MEDIAN = 4.0
 #: Frames that must be left after dropping the outliers, else none is dropped.
 MIN_FIT_FRAMES = 6
-#: Parameter steps below this (pixels, pixels per second) end the Gauss-Newton iterations
-#: whatever the standard errors.
-MIN_STEP = 1e-6
-#: Times a Gauss-Newton step is halved before the direction is given up.
-MAX_HALVINGS = 6
-#: Relative rise of the sum of squares a step may cause and still count as descent (rounding).
-SS_RISE_TOLERANCE = 1e-12
-#: Relative condition number below which the Gram matrix's singular values are dropped.
-GRAM_RCOND = 1e-10
-#: Tolerances of the Levenberg-Marquardt fallback on the cost and on the parameters.
-LM_FTOL, LM_XTOL = 1e-6, 1e-7
+#: A fit is flagged as a misfit of its PSF model when the chi-square of its pixel residuals has a
+#: p-value below this: one false alarm in a thousand fits with the right model and the noise
+#: right, while a 30 % wrong width gives p-values far below it (docs/psf.md).
+MISFIT_P_VALUE = 1e-3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,7 +154,20 @@ class PsfFitConfig:
     Attributes
     ----------
     sigma_psf : float
-        Gaussian PSF standard deviation, pixels (0.3 for GIIRS, Section IV-A).
+        Gaussian PSF standard deviation, pixels (0.3 for GIIRS, Section IV-A): the width held
+        fixed (``psf_mode="fixed"``), else the start of the estimate and the prior's centre.
+    psf_mode : {"fixed", "estimate", "estimate_xy"}
+        ``"estimate"`` (default): one circular width fitted jointly with the trajectory;
+        ``"estimate_xy"``: separate x and y widths; ``"fixed"``: the widths held (docs/psf.md).
+    sigma_y_psf : float or None
+        A y width different from ``sigma_psf`` (an elliptical PSF from a calibration), pixels.
+    sigma_prior_px : float or None
+        Standard deviation of a Gaussian prior on the estimated widths about their configured
+        values, pixels (None: no prior).
+    width_test_chi2 : float or None
+        The estimated width is kept only when its Wald statistic against ``sigma_psf`` (the
+        chi-square it saves) exceeds this; else the fit is redone with the width held
+        (model choice, docs/psf.md). None keeps the estimate always.
     exposure : float or None
         Exposure time, seconds; the spot drifts vx * exposure along x during it. None: the
         whole frame period 1 / f (the pipeline takes f from the sequence; a direct call uses
@@ -185,12 +190,23 @@ class PsfFitConfig:
     """
 
     sigma_psf: float = instrument.PSF_SIGMA_PX
+    psf_mode: str = "estimate"
+    sigma_y_psf: float | None = None
+    sigma_prior_px: float | None = None
+    width_test_chi2: float | None = None
     exposure: float | None = None
     half_width: int = 2
     fit_background: bool | str = "auto"
     outlier_chi2: float = 6.0
     max_nfev: int = 100
     step_tolerance: float = 0.05
+
+    def __post_init__(self) -> None:
+        psf_parameter_count(self.psf_mode)  # raises for an unknown mode
+        for name in ("sigma_psf", "sigma_y_psf", "sigma_prior_px"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, int | float) and value > 0):
+                raise ValueError(f"{name} must be a positive number of pixels, got {value!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -202,7 +218,9 @@ class PsfTrackFit(TrajectoryFit):
     x0, vx, y0, vy, t_ref : float
         Trajectory, pixels, pixels per second, seconds.
     covariance : ndarray, shape (4, 4)
-        Covariance of (x0, vx, y0, vy) from the Jacobian and the noise level.
+        Covariance of (x0, vx, y0, vy) from the Jacobian and the noise level, scaled by the
+        reduced chi-square when that exceeds 1 (the residuals say the noise is larger), and
+        with the estimated PSF widths marginalised.
     amplitudes : ndarray, shape (C,)
         Fitted spot energy of each frame, counts (NaN for dropped frames).
     backgrounds : ndarray, shape (C,)
@@ -215,6 +233,15 @@ class PsfTrackFit(TrajectoryFit):
     message : str
         How the optimiser ended when not by its Gauss-Newton steps, and a singular covariance
         ("" when neither happened).
+    psf_mode : str
+    psf_sigma : (float, float)
+        PSF widths (sigma_x, sigma_y) of the fit, pixels (estimated or as held).
+    psf_sigma_err : (float, float)
+        Their standard errors, pixels (NaN for a width held fixed).
+    chi2, dof : float, int
+        Chi-square of the pixel residuals of the frames used, and its degrees of freedom.
+    p_value : float
+        Probability of a chi-square at least this large if the model and noise are right.
     """
 
     covariance: np.ndarray
@@ -225,6 +252,22 @@ class PsfTrackFit(TrajectoryFit):
     success: bool
     nfev: int
     message: str = ""
+    psf_mode: str = "fixed"
+    psf_sigma: tuple[float, float] = (instrument.PSF_SIGMA_PX, instrument.PSF_SIGMA_PX)
+    psf_sigma_err: tuple[float, float] = (float("nan"), float("nan"))
+    chi2: float = float("nan")
+    dof: int = 0
+    p_value: float = float("nan")
+
+    @property
+    def misfit(self) -> bool:
+        """The residuals reject the PSF model (p-value below ``MISFIT_P_VALUE``)."""
+        return bool(self.p_value < MISFIT_P_VALUE)
+
+    @property
+    def position_sigma(self) -> np.ndarray:
+        """Standard errors of (x0, vx, y0, vy) from :attr:`covariance`."""
+        return np.sqrt(np.clip(np.diag(self.covariance), 0.0, None))
 
     @property
     def flux(self) -> float:
@@ -245,7 +288,8 @@ def fit_track_psf(
     saturation: float | None = None,
     y_limits: tuple[float, float] | None = None,
 ) -> PsfTrackFit:
-    """Fit one pixel-integrated Gaussian moving on a straight line to all raw frames at once.
+    """Fit one pixel-integrated Gaussian moving on a straight line to all raw frames at once,
+    with its width fitted too unless ``config.psf_mode`` is ``"fixed"``.
 
     Model of pixel p in frame i::
 
@@ -259,9 +303,10 @@ def fit_track_psf(
     data I_i - mean_k I_k (the Eq. 1 residual) with the centred model; A and b then enter
     linearly and are solved exactly (variable projection), and the four trajectory parameters
     are found by Gauss-Newton iterations with Kaufman's Jacobian (``scipy.optimize.least_squares``
-    takes over if they do not converge). Unlike a fit to Eq. 4/5 frames, this model is exact:
-    the masks of Eq. 4 contain the star's energy from the frames beyond N^s, which would bias
-    a plain PSF fit by a few thousandths of a pixel at high SNR.
+    takes over if they do not converge); ``giirs.track_model`` holds that core. The PSF width
+    (``config.psf_mode``) is one more non-linear parameter. Unlike a fit to Eq. 4/5 frames,
+    this model is exact: the masks of Eq. 4 contain the star's energy from the frames beyond
+    N^s, which would bias a plain PSF fit by a few thousandths of a pixel at high SNR.
 
     Parameters
     ----------
@@ -317,244 +362,82 @@ def fit_track_psf(
     if config.fit_background == "auto":
         config = dataclasses.replace(
             config, fit_background=region_level_varies(region, pixels, use, noise_sigma))
-    model = _TrackModel(region, pixels, r0, c0, times - init.t_ref, config, noise_sigma)
-    p = np.array([init.x0, init.vx, init.y0, init.vy], dtype=float)
-    nfev, success = 0, False
-    for attempt in range(2):  # the fit, and once more without its outlier frames
+    model = TrackModel(region, pixels, r0, c0, times - init.t_ref, config, noise_sigma)
+    fit = _fit(model, model.initial([init.x0, init.vx, init.y0, init.vy]), use, config)
+    if model.n_psf and config.width_test_chi2 is not None:
+        # Keep the estimated width only if the data ask for it: the Wald statistic of the
+        # width(s) against the configured ones stands for the chi-square they save (docs/psf.md)
+        z2 = _width_z2(fit, model)
+        if z2 < config.width_test_chi2:
+            fixed = dataclasses.replace(config, psf_mode="fixed")
+            held = TrackModel(region, pixels, r0, c0, times - init.t_ref, fixed, noise_sigma)
+            refit = _fit(held, fit[0][:4].copy(), fit[6], fixed, refit_outliers=False)
+            fit = refit[:-1] + (fit[-1] + refit[-1],)
+            model = held
+    return _assemble(model, fit, init.t_ref, n, config)
+
+
+#: (p, p_eval, jac, success, message, chi2_frames, frames_used, nfev) of one fit.
+_Fit = tuple
+
+
+def _fit(model: TrackModel, p: np.ndarray, use: np.ndarray, config: PsfFitConfig,
+         refit_outliers: bool = True) -> _Fit:
+    """Gauss-Newton on ``model`` from p over the frames ``use``, and once more without the
+    frames it cannot explain (impulse hit, crossing neighbour)."""
+    nfev = 0
+    for attempt in range(2 if refit_outliers else 1):
         model.select(use)
-        p, p_eval, jac, n_eval, success, message = _gauss_newton(model, p, config)
+        p, p_eval, jac, n_eval, success, message = gauss_newton(model, p, config)
         nfev += n_eval
-        # Drop frames the model cannot explain (impulse hit, crossing neighbour) and refit once.
         chi2 = model.frame_chi2(p_eval)
         med = median(chi2[use]) if use.any() else np.inf
         bad = use & (chi2 > config.outlier_chi2) & (chi2 > OUTLIER_OVER_MEDIAN * med)
         if attempt or not bad.any() or (use & ~bad).sum() < MIN_FIT_FRAMES:
             break
         use = use & ~bad
-    r, _, _, _, _, u = model._residual_matrix(p_eval)
+    return p, p_eval, jac, success, message, chi2, use, nfev
+
+
+def _width_z2(fit: _Fit, model: TrackModel) -> float:
+    """Wald statistic of the fitted log widths against the configured ones (noise-scaled)."""
+    p, jac = fit[0], fit[2]
+    try:
+        cov = np.linalg.inv(jac.T @ jac)[4:, 4:]
+        d = p[4:] - np.log(model.sigma_fixed[: model.n_psf])
+        return float(d @ np.linalg.solve(cov, d))
+    except np.linalg.LinAlgError:
+        return float("inf")
+
+
+def _assemble(model: TrackModel, fit: _Fit, t_ref: float, n: int, config: PsfFitConfig
+              ) -> PsfTrackFit:
+    p, p_eval, jac, success, message, chi2, use, nfev = fit
+    r, _, _, _, u = model.residual_matrix(p_eval)
     n_used = int(use.sum())
     amp = np.full(n, np.nan)
     bkg = np.full(n, np.nan)
     amp[use] = u[:n_used]
     bkg[use] = u[n_used:] if config.fit_background else 0.0
     n_lin = (2 if config.fit_background else 1) * n_used
-    dof = max(n_used * model.k_used - 4 - n_lin - model.k_used, 1)
-    scale = max(float(np.einsum("ik,ik->", r, r)) / dof, 1.0)
+    dof = max(n_used * model.k_used - model.n_params - n_lin - model.k_used, 1)
+    chi2_total = float(np.einsum("ik,ik->", r, r))
+    scale = max(chi2_total / dof, 1.0)
     try:
-        cov = np.linalg.inv(jac.T @ jac) * scale
+        cov_all = np.linalg.inv(jac.T @ jac) * scale
     except np.linalg.LinAlgError:
-        cov = np.full((4, 4), np.nan)
+        cov_all = np.full((model.n_params, model.n_params), np.nan)
         message = "; ".join(filter(None, [message, "singular Jacobian: no covariance"]))
-    x0, vx, y0, vy = (float(v) for v in p)
-    return PsfTrackFit(x0, vx, y0, vy, init.t_ref, cov, amp, bkg, use, chi2, success, int(nfev),
-                       message)
-
-
-def _solve(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """Solve the normal equations; a frame whose model vanishes (spot off the region) makes
-    the Gram matrix singular, and then the minimum-norm least-squares solution is taken."""
-    # Cholesky (LAPACK dposv): the Gram matrix is symmetric positive definite unless singular,
-    # and the bare LAPACK call spares np.linalg.solve's checks, which dominate at 24 x 24.
-    _, solution, info = dposv(gram, rhs)
-    if info == 0:
-        return solution
-    return np.linalg.lstsq(gram, rhs, rcond=GRAM_RCOND)[0]
-
-
-class _TrackModel:
-    """Centred data, model, variable-projection residuals and Jacobian of :func:`fit_track_psf`.
-
-    The region is flattened to K pixels (left-out pixels carry zero weight); ``select`` fixes
-    the frames in the fit and centres the data over them. The linear parameters
-    u = (A_1..A_n[, b_1..b_n]) of the n selected frames solve G u = X^T D with
-    G = X^T (I - J/n) X, X the per-frame design (P_i[, 1]) and J/n the temporal mean. The
-    Gram matrix is built from its blocks (diagonal per frame minus the temporal-mean term),
-    never from the (2n x K) design, because this is the hot loop of the pipeline.
-    """
-
-    def __init__(self, region, pixels, r0, c0, tt, config: PsfFitConfig, noise):
-        n, n_r, n_c = region.shape
-        self.weight = None if pixels.all() else pixels.ravel().astype(float)
-        self.k_used = int(pixels.sum())
-        raw = region.reshape(n, -1)
-        self.raw = raw if self.weight is None else raw * self.weight
-        self.bounds_r = pixel_edges(r0, n_r)
-        self.bounds_c = pixel_edges(c0, n_c)
-        self.tt_all, self.config, self.noise = tt, config, noise
-        self.background = bool(config.fit_background)
-        self._cache: tuple | None = None
-
-    def select(self, frames: np.ndarray) -> None:
-        self.frames = frames
-        self.tt = self.tt_all[frames]
-        data = self.raw[frames]
-        self.data = data - data.mean(axis=0)
-        self._cache = None
-
-    def profiles(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Model P (n, K) of the selected frames and its derivatives along x and y."""
-        x0, vx, y0, vy = p
-        sig = self.config.sigma_psf
-        # the track (giirs.result.track_positions) on the times from t_ref, written out: this
-        # is the hot loop, and tt is computed once
-        xc = (x0 + vx * self.tt)[:, None]
-        yc = (y0 + vy * self.tt)[:, None]
-        px, dpx = profile_and_derivative(xc, vx * self.config.exposure, self.bounds_r, sig)
-        py, dpy = profile_and_derivative(yc, 0.0, self.bounds_c, sig)
-        n = px.shape[0]
-        shape = (n, -1)
-        model = (px[:, :, None] * py[:, None, :]).reshape(shape)
-        dx = (dpx[:, :, None] * py[:, None, :]).reshape(shape)
-        dy = (px[:, :, None] * dpy[:, None, :]).reshape(shape)
-        if self.weight is not None:
-            model *= self.weight
-            dx *= self.weight
-            dy *= self.weight
-        return model, dx, dy
-
-    def _gram(self, model: np.ndarray) -> np.ndarray:
-        n = model.shape[0]
-        sums = model.sum(axis=1)
-        if not self.background:
-            gram = model @ model.T
-            gram *= -1.0 / n
-            gram.flat[:: n + 1] += np.einsum("ik,ik->i", model, model)
-            return gram
-        k = float(self.k_used)
-        gram = np.empty((2 * n, 2 * n))
-        gram[:n, :n] = model @ model.T
-        gram[:n, n:] = sums[:, None]  # <P_i, 1>
-        gram[n:, :n] = sums[None, :]
-        gram[n:, n:] = k
-        gram *= -1.0 / n
-        idx = np.arange(n)
-        gram[idx, idx] += np.einsum("ik,ik->i", model, model)
-        gram[idx, idx + n] += sums
-        gram[idx + n, idx] += sums
-        gram[idx + n, idx + n] += k
-        # A common offset of all b_i is absorbed by B(p): pin it with sum(b) = 0.
-        gram[n:, n:] += 1.0 / n
-        return gram
-
-    def _xt(self, model: np.ndarray, target: np.ndarray) -> np.ndarray:
-        """X^T target for target of shape (..., n, K)."""
-        a = np.einsum("ik,...ik->...i", model, target)
-        if not self.background:
-            return a
-        return np.concatenate([a, target.sum(axis=-1)], axis=-1)
-
-    def _expand(self, model: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Centred X u for u of shape (..., 2n) or (..., n)."""
-        n = model.shape[0]
-        out = u[..., :n, None] * model
-        if self.background:
-            ones = 1.0 if self.weight is None else self.weight
-            out += u[..., n:, None] * ones
-        out -= out.sum(axis=-2, keepdims=True) * (1.0 / n)
-        return out
-
-    def _residual_matrix(self, p: np.ndarray) -> tuple[np.ndarray, ...]:
-        # Residuals and Jacobian are asked for at the same point: compute the model once.
-        key = p.tobytes()
-        if self._cache is not None and self._cache[0] == key:
-            return self._cache[1]
-        model, dx, dy = self.profiles(p)
-        gram = self._gram(model)
-        u = _solve(gram, self._xt(model, self.data))
-        r = self.data - self._expand(model, u)
-        r *= 1.0 / self.noise
-        out = (r, model, dx, dy, gram, u)
-        self._cache = (key, out)
-        return out
-
-    def residuals(self, p: np.ndarray) -> np.ndarray:
-        return self._residual_matrix(p)[0].ravel()
-
-    def jacobian(self, p: np.ndarray) -> np.ndarray:
-        """Kaufman's variable-projection Jacobian: the derivative of the centred model with the
-        linear parameters held, projected off the span of the centred design."""
-        _, model, dx, dy, gram, u = self._residual_matrix(p)
-        n = model.shape[0]
-        amp = u[:n, None]
-        g = np.empty((4,) + dx.shape)
-        np.multiply(amp, dx, out=g[0])
-        np.multiply(self.tt[:, None], g[0], out=g[1])
-        np.multiply(amp, dy, out=g[2])
-        np.multiply(self.tt[:, None], g[2], out=g[3])
-        g -= g.sum(axis=1, keepdims=True) * (1.0 / n)
-        w = _solve(gram, self._xt(model, g).T).T  # (4, n[, 2n])
-        g -= self._expand(model, w)
-        g *= -1.0 / self.noise
-        return g.reshape(4, -1).T
-
-    def frame_chi2(self, p: np.ndarray) -> np.ndarray:
-        """Reduced chi-square of every frame (NaN for frames not selected)."""
-        r = self._residual_matrix(p)[0]
-        out = np.full(self.tt_all.shape, np.nan)
-        out[self.frames] = np.einsum("ik,ik->i", r, r) / max(self.k_used, 1)
-        return out
-
-
-#: Parameter scales (x0, vx, y0, vy) of the optimiser: pixels and pixels per second.
-_PARAM_SCALE = np.array([0.1, 0.05, 0.1, 0.05])
-
-
-def _gauss_newton(model: _TrackModel, p: np.ndarray, config: PsfFitConfig
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, bool, str]:
-    """Minimise the variable-projection residuals over the four trajectory parameters.
-
-    Plain Gauss-Newton steps (halved while they raise the sum of squares) from a seed that is
-    already within a fraction of a pixel take 2-4 evaluations of residuals and Jacobian on the
-    simulator's tracks, fewer than ``least_squares(method="lm")`` needs from the same seed.
-    The stopping rule is statistical (``config.step_tolerance``); MINPACK's Levenberg-Marquardt
-    (``least_squares(method="lm")``) takes over when the steps fail, e.g. from a poor seed.
-
-    Returns
-    -------
-    p : ndarray, shape (4,)
-        The solution.
-    p_eval : ndarray, shape (4,)
-        The last point where the model was evaluated: p without its final step, which is a
-        small fraction of the standard errors. Amplitudes, chi-square and covariance are taken
-        there rather than paying one more evaluation.
-    jac : ndarray, shape (M, 4)
-        Jacobian at ``p_eval``.
-    nfev : int
-        Model evaluations.
-    success : bool
-    message : str
-        Why the Gauss-Newton steps gave way to Levenberg-Marquardt and how that ended ("" when
-        the steps converged).
-    """
-    r = model.residuals(p)
-    ss = float(r @ r)
-    nfev = 1
-    why = "Gauss-Newton: out of evaluations"
-    while nfev < config.max_nfev:
-        jac = model.jacobian(p)
-        try:
-            inverse = np.linalg.inv(jac.T @ jac)
-        except np.linalg.LinAlgError:
-            why = "Gauss-Newton: singular normal matrix"
-            break
-        step = -(inverse @ (jac.T @ r))
-        std = np.sqrt(np.abs(np.diag(inverse)))
-        if np.all(np.abs(step) <= np.maximum(config.step_tolerance * std, MIN_STEP)):
-            return p + step, p, jac, nfev, True, ""
-        for _ in range(MAX_HALVINGS):
-            trial = p + step
-            r_new = model.residuals(trial)
-            nfev += 1
-            ss_new = float(r_new @ r_new)
-            if ss_new <= ss * (1.0 + SS_RISE_TOLERANCE):
-                break
-            step *= 0.5
-        else:
-            why = "Gauss-Newton: no descent"
-            break  # no descent along the Gauss-Newton direction
-        p, r, ss = trial, r_new, ss_new
-    res = least_squares(model.residuals, p, jac=model.jacobian, method="lm",
-                        max_nfev=config.max_nfev, ftol=LM_FTOL, xtol=LM_XTOL,
-                        x_scale=_PARAM_SCALE)
-    return (res.x, res.x, res.jac, nfev + int(res.nfev), bool(res.success),
-            f"{why}; Levenberg-Marquardt: {res.message}")
+    widths = model.widths(p)
+    # d sigma = sigma d log(sigma)
+    log_err = np.sqrt(np.clip(np.diag(cov_all)[4:], 0.0, None))
+    if model.n_psf == 0:
+        errors = (float("nan"), float("nan"))
+    elif model.n_psf == 1:
+        errors = (widths[0] * float(log_err[0]),) * 2
+    else:
+        errors = (widths[0] * float(log_err[0]), widths[1] * float(log_err[1]))
+    x0, vx, y0, vy = (float(v) for v in p[:4])
+    return PsfTrackFit(x0, vx, y0, vy, t_ref, cov_all[:4, :4], amp, bkg, use, chi2,
+                       success, int(nfev), message, model.config.psf_mode, widths, errors,
+                       chi2_total, int(dof), float(chi2_distribution.sf(chi2_total, dof)))

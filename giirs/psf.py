@@ -27,6 +27,7 @@ __all__ = [
     "pixel_fractions",
     "smeared_pixel_fractions",
     "profile_and_derivative",
+    "profile_derivatives",
     "spot_profiles",
     "render_spot",
 ]
@@ -133,6 +134,43 @@ def profile_and_derivative(
     k = cdf_a - cdf_b
     return ((sigma / smear) * (h[..., 1:] - h[..., :-1]),
             (k[..., :-1] - k[..., 1:]) / smear)
+
+
+def profile_derivatives(
+    center: np.ndarray, smear: np.ndarray | float, boundaries: np.ndarray, sigma: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixel fractions of a (smeared) spot and their derivatives along its centre and its width.
+
+    As :func:`profile_and_derivative`, plus the derivative with respect to sigma, analytic:
+    without smear d/ds [Phi(z_hi) - Phi(z_lo)] = (z_lo phi(z_lo) - z_hi phi(z_hi)) / s with
+    z = (boundary - c) / s; with smear, since d/ds [s G(d / s)] = G(z) - z Phi(z) = phi(z), the
+    derivative of (s / L) [H(hi) - H(lo)] is (1 / L) [Q(hi) - Q(lo)] with
+    Q(b) = phi((b - a) / s) - phi((b - stop) / s). The width is then a fit parameter
+    (giirs.track_model) and a nuisance parameter of the bound (giirs.evaluate).
+
+    Returns
+    -------
+    fractions, d_center, d_sigma : ndarray, shape (n, k)
+    """
+    smear = abs(smear) if isinstance(smear, float) else float(np.max(np.abs(smear)))
+    if smear <= STILL_PX:
+        z = (boundaries - center) / sigma
+        cdf = ndtr(z)
+        pdf = _INV_SQRT_2PI * np.exp(-0.5 * z * z)
+        zpdf = z * pdf
+        return (cdf[..., 1:] - cdf[..., :-1], (pdf[..., :-1] - pdf[..., 1:]) / sigma,
+                (zpdf[..., :-1] - zpdf[..., 1:]) / sigma)
+    za = (boundaries - (center - 0.5 * smear)) / sigma
+    zb = za - smear / sigma
+    cdf_a, cdf_b = ndtr(za), ndtr(zb)
+    pdf_a = _INV_SQRT_2PI * np.exp(-0.5 * za * za)
+    pdf_b = _INV_SQRT_2PI * np.exp(-0.5 * zb * zb)
+    h = za * cdf_a - zb * cdf_b + (pdf_a - pdf_b)
+    k = cdf_a - cdf_b
+    q = pdf_a - pdf_b
+    return ((sigma / smear) * (h[..., 1:] - h[..., :-1]),
+            (k[..., :-1] - k[..., 1:]) / smear,
+            (q[..., 1:] - q[..., :-1]) / smear)
 
 
 def spot_profiles(

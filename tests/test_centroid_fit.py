@@ -72,24 +72,31 @@ def _seed(x_ref, y0, dx=0.1, dy=-0.08):
     return LineFit(x_ref + dx, V * 1.02, y0 + dy, 0.0, T_REF, np.ones(24, bool), nan, nan, 0.0)
 
 
+@pytest.mark.parametrize("psf_mode", ["fixed", "estimate"])
 @pytest.mark.parametrize("y_phase", [0.0, 0.25, 0.5, 0.8])
-def test_psf_fit_is_exact_on_noiseless_data_with_fixed_pattern(y_phase):
+def test_psf_fit_is_exact_on_noiseless_data_with_fixed_pattern(y_phase, psf_mode):
     bg = 200 + 5 * np.random.default_rng(3).standard_normal((30, 11))
     x_ref, y0 = 15.37, 5.0 + y_phase
     cube = _track_cube(x_ref, y0, 300.0, bg=bg)
-    fit = fit_track_psf(cube, TIMES, _seed(x_ref, y0), noise_sigma=1.0)
+    # a small noise level: the statistical stopping rule then leaves no visible step
+    fit = fit_track_psf(cube, TIMES, _seed(x_ref, y0), noise_sigma=0.01,
+                        config=PsfFitConfig(psf_mode=psf_mode))
     assert fit.success
+    assert fit.psf_sigma[0] == pytest.approx(0.3, abs=1e-6)
     assert fit.x0 == pytest.approx(x_ref, abs=1e-6)
     assert fit.y0 == pytest.approx(y0, abs=1e-6)
     assert fit.vx == pytest.approx(V, abs=1e-6)
     np.testing.assert_allclose(fit.amplitudes, 300.0, rtol=1e-5)
 
 
-def test_psf_fit_precision_matches_the_cramer_rao_bound():
+@pytest.mark.parametrize("psf_mode", ["fixed", "estimate"])
+def test_psf_fit_precision_matches_the_cramer_rao_bound(psf_mode):
+    # the width held: the known-PSF bound; estimated: the bound with the width a nuisance
     x_ref, y0, energy, sigma = 15.2, 5.3, 150.0, 4.0
     cubes = (_track_cube(x_ref, y0, energy, sigma_n=sigma, seed=seed,
                          bg=np.full((30, 11), 200.0)) for seed in range(40))
-    assert_at_the_cramer_rao_bound(cubes, TIMES, _seed(x_ref, y0), x_ref, y0, energy, sigma)
+    assert_at_the_cramer_rao_bound(cubes, TIMES, _seed(x_ref, y0), x_ref, y0, energy, sigma,
+                                   psf_mode)
 
 
 def test_psf_fit_drops_a_frame_hit_by_a_cosmic_ray():
@@ -151,10 +158,10 @@ def test_com_phase_correction_inverts_the_pixel_phase_error(phase):
 def test_gauss_newton_reaches_the_least_squares_minimum():
     from scipy.optimize import least_squares
 
-    from giirs import fit as fit_module
+    from giirs import track_model
 
     x_ref, y0, sigma = 15.2, 5.3, 4.0
-    config = PsfFitConfig(fit_background=False, exposure=1 / 3)
+    config = PsfFitConfig(fit_background=False, exposure=1 / 3, psf_mode="fixed")
     for seed in range(5):
         cube = _track_cube(x_ref, y0, 150.0, sigma_n=sigma, seed=seed,
                            bg=np.full((30, 11), 200.0))
@@ -162,7 +169,7 @@ def test_gauss_newton_reaches_the_least_squares_minimum():
         fit = fit_track_psf(cube, TIMES, init, noise_sigma=sigma, config=config)
         # The same model minimised by MINPACK to tight tolerances.
         region = cube[:, :, 3:8]
-        model = fit_module._TrackModel(region, np.ones(region.shape[1:], bool), 0, 3,
+        model = track_model.TrackModel(region, np.ones(region.shape[1:], bool), 0, 3,
                                        TIMES - T_REF, config, sigma)
         model.select(np.ones(24, bool))
         ref = least_squares(model.residuals, np.array([init.x0, init.vx, init.y0, init.vy]),

@@ -14,7 +14,7 @@ from fit_checks import assert_at_the_cramer_rao_bound
 
 from giirs import instrument
 from giirs.centroid import com_phase_bias, track_com
-from giirs.fit import LineFit, fit_track_psf
+from giirs.fit import LineFit, PsfFitConfig, fit_track_psf
 from giirs.psf import render_spot
 
 TIMES = np.arange(24) / 3.0
@@ -22,6 +22,7 @@ T_REF = float(TIMES.mean())
 V = float(instrument.drift_velocity(0.0))
 EXPOSURE = 1.0 / 3.0
 SHAPE = (30, 11)
+FIXED = PsfFitConfig(psf_mode="fixed")
 
 
 def _density(u: np.ndarray, sigma: float) -> np.ndarray:
@@ -110,19 +111,22 @@ def test_psf_fit_of_supersampled_frames_has_no_pixel_phase_bias(phase):
     assert abs(fit.x0 - x_ref) < 1e-4 and abs(fit.y0 - y0) < 1e-4, (fit.x0 - x_ref, fit.y0 - y0)
 
 
-def test_psf_fit_of_supersampled_noisy_frames_is_unbiased_at_the_cramer_rao_spread():
+@pytest.mark.parametrize("psf_mode", ["fixed", "estimate"])
+def test_psf_fit_of_supersampled_noisy_frames_is_unbiased_at_the_cramer_rao_spread(psf_mode):
     x_ref, y0, energy, sigma_n = 15.2, 5.25, 150.0, 4.0  # y phase 0.25: the COM's worst
     clean = render_track(x_ref, y0, energy, 0.3) + 200.0
     cubes = (clean + sigma_n * np.random.default_rng(seed).standard_normal(clean.shape)
              for seed in range(40))
-    assert_at_the_cramer_rao_bound(cubes, TIMES, _seed(x_ref, y0), x_ref, y0, energy, sigma_n)
+    assert_at_the_cramer_rao_bound(cubes, TIMES, _seed(x_ref, y0), x_ref, y0, energy, sigma_n,
+                                   psf_mode)
 
 
 @pytest.mark.parametrize("sigma_true", [0.25, 0.35])
 def test_psf_fit_with_a_wrong_psf_width_keeps_x_says_so_and_biases_y_predictably(sigma_true):
-    # The fit assumes sigma = 0.3 px; the star's is a sixth narrower or wider. What it should
-    # honestly do: (1) its residuals grow past what the same noise gives with the right width
-    # (the frames' median reduced chi-square, over 8 noise draws), so the misfit shows;
+    # The fit holds sigma = 0.3 px (psf_mode="fixed"); the star's is a sixth narrower or
+    # wider. What it should honestly do: (1) its residuals grow past what the same noise
+    # gives with the right width (the frames' median reduced chi-square, over 8 noise draws),
+    # so the misfit shows;
     # (2) along y, where the track keeps one pixel phase, the phase bias returns: towards the
     # pixel centre for a narrower star (less light in the neighbour pixel than the model puts
     # there), away from it for a wider one, but never across the pixel centre or edge (which
@@ -135,13 +139,14 @@ def test_psf_fit_with_a_wrong_psf_width_keeps_x_says_so_and_biases_y_predictably
         y0 = 5.0 + phase
         wrong = render_track(x_ref, y0, 300.0, sigma_true, n_sub=100, n_t=50) + bg
         right = render_track(x_ref, y0, 300.0, 0.3, n_sub=100, n_t=50) + bg
-        fit = fit_track_psf(wrong, TIMES, _seed(x_ref, y0), noise_sigma=1.0)
+        fit = fit_track_psf(wrong, TIMES, _seed(x_ref, y0), noise_sigma=1.0, config=FIXED)
         dx.append(fit.x0 - x_ref)
         dy.append(fit.y0 - y0)
         assert 0.0 < np.sign(sigma_true - 0.3) * dy[-1] < (0.5 - phase if dy[-1] > 0 else phase)
         chi2 = np.array([[np.median(f.chi2_frames[f.frames_used]) for f in (
             fit_track_psf(c + sigma_n * np.random.default_rng(seed).standard_normal(c.shape),
-                          TIMES, _seed(x_ref, y0), noise_sigma=sigma_n) for c in (wrong, right))]
+                          TIMES, _seed(x_ref, y0), noise_sigma=sigma_n, config=FIXED)
+            for c in (wrong, right))]
             for seed in range(8)])  # (noise draw, wrong / right width)
         mean, sem = chi2.mean(axis=0), chi2.std(axis=0, ddof=1) / np.sqrt(len(chi2))
         assert mean[0] > mean[1] + 5 * np.hypot(*sem), (mean, sem)

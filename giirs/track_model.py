@@ -1,0 +1,320 @@
+"""The model the trajectory-constrained PSF fit minimises, and its Gauss-Newton solver.
+
+:func:`giirs.fit.fit_track_psf` fits one pixel-integrated Gaussian moving on a straight line to
+all raw frames at once. This module holds its numerical core: the temporally centred data, the
+variable-projection residuals (per-frame energies and background offsets solved exactly for
+each trial of the non-linear parameters), Kaufman's Jacobian, and the Gauss-Newton iterations.
+
+The non-linear parameters are the trajectory (x0, vx, y0, vy) and, when the PSF is estimated
+(``PsfFitConfig.psf_mode``), its width: ``"estimate"`` one circular width (both axes),
+``"estimate_xy"`` separate x and y widths. Widths enter as log(sigma), so that every step keeps
+them positive; their derivative is the analytic one of :func:`giirs.psf.profile_derivatives`.
+A Gaussian prior on the width (``PsfFitConfig.sigma_prior_px``) enters as one more residual.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg.lapack import dposv
+from scipy.optimize import least_squares
+
+from giirs.geometry import pixel_edges
+from giirs.psf import profile_and_derivative, profile_derivatives
+
+__all__ = ["TrackModel", "gauss_newton", "psf_parameter_count", "PSF_MODES", "PARAM_SCALE"]
+
+#: How the fit treats the PSF width: held at ``sigma_psf``; one circular width fitted with the
+#: trajectory; separate x and y widths fitted (the y one weakly, docs/psf.md).
+PSF_MODES = ("fixed", "estimate", "estimate_xy")
+#: Parameter steps below this (pixels, pixels per second, log width) end the Gauss-Newton
+#: iterations whatever the standard errors.
+MIN_STEP = 1e-6
+#: Times a Gauss-Newton step is halved before the direction is given up.
+MAX_HALVINGS = 6
+#: Relative rise of the sum of squares a step may cause and still count as descent (rounding).
+SS_RISE_TOLERANCE = 1e-12
+#: Relative condition number below which the Gram matrix's singular values are dropped.
+GRAM_RCOND = 1e-10
+#: Tolerances of the Levenberg-Marquardt fallback on the cost and on the parameters.
+LM_FTOL, LM_XTOL = 1e-6, 1e-7
+#: Largest change of log(width) in one Gauss-Newton step: a faint star's first step may point
+#: far off, and a factor 1.5 per step still reaches any plausible width in two or three.
+MAX_LOG_SIGMA_STEP = 0.4
+#: Parameter scales (x0, vx, y0, vy, log widths) of the optimiser: pixels, pixels per second.
+PARAM_SCALE = np.array([0.1, 0.05, 0.1, 0.05, 0.1, 0.1])
+
+
+def psf_parameter_count(mode: str) -> int:
+    """Number of PSF parameters the fit adds to the four of the trajectory."""
+    if mode not in PSF_MODES:
+        raise ValueError(f"psf_mode must be one of {PSF_MODES}, got {mode!r}")
+    return PSF_MODES.index(mode)
+
+
+def solve(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """Solve the normal equations; a frame whose model vanishes (spot off the region) makes
+    the Gram matrix singular, and then the minimum-norm least-squares solution is taken."""
+    # Cholesky (LAPACK dposv): the Gram matrix is symmetric positive definite unless singular,
+    # and the bare LAPACK call spares np.linalg.solve's checks, which dominate at 24 x 24.
+    _, solution, info = dposv(gram, rhs)
+    if info == 0:
+        return solution
+    return np.linalg.lstsq(gram, rhs, rcond=GRAM_RCOND)[0]
+
+
+class TrackModel:
+    """Centred data, model, variable-projection residuals and Jacobian of the PSF fit.
+
+    The region is flattened to K pixels (left-out pixels carry zero weight); ``select`` fixes
+    the frames in the fit and centres the data over them. The linear parameters
+    u = (A_1..A_n[, b_1..b_n]) of the n selected frames solve G u = X^T D with
+    G = X^T (I - J/n) X, X the per-frame design (P_i[, 1]) and J/n the temporal mean. The
+    Gram matrix is built from its blocks (diagonal per frame minus the temporal-mean term),
+    never from the (2n x K) design, because this is the hot loop of the pipeline.
+
+    Parameters
+    ----------
+    region : ndarray, shape (C, h, w)
+        Raw counts of the fitted region.
+    pixels : ndarray of bool, shape (h, w)
+        Pixels in the fit.
+    r0, c0 : int
+        Detector (x, y) of ``region[:, 0, 0]``.
+    tt : ndarray, shape (C,)
+        Frame times from t_ref, seconds.
+    config : giirs.fit.PsfFitConfig
+        ``sigma_psf`` (and ``sigma_y_psf``) give the widths held fixed and the prior's centre.
+    noise : float
+        Per-pixel noise standard deviation, counts.
+    """
+
+    def __init__(self, region, pixels, r0, c0, tt, config, noise):
+        n, n_r, n_c = region.shape
+        self.weight = None if pixels.all() else pixels.ravel().astype(float)
+        self.k_used = int(pixels.sum())
+        raw = region.reshape(n, -1)
+        self.raw = raw if self.weight is None else raw * self.weight
+        self.bounds_r = pixel_edges(r0, n_r)
+        self.bounds_c = pixel_edges(c0, n_c)
+        self.tt_all, self.config, self.noise = tt, config, noise
+        self.background = bool(config.fit_background)
+        self.n_psf = psf_parameter_count(config.psf_mode)
+        self.n_params = 4 + self.n_psf
+        sy = config.sigma_y_psf if config.sigma_y_psf is not None else config.sigma_psf
+        self.sigma_fixed = (float(config.sigma_psf), float(sy))
+        prior = config.sigma_prior_px
+        self.prior = None if prior is None or self.n_psf == 0 else 1.0 / float(prior)
+        self._cache: tuple | None = None
+
+    def initial(self, trajectory: np.ndarray) -> np.ndarray:
+        """The parameter vector of a trajectory (x0, vx, y0, vy) with the configured widths."""
+        log_s = np.log(self.sigma_fixed)
+        return np.concatenate([np.asarray(trajectory, float), log_s[: self.n_psf]])
+
+    def widths(self, p: np.ndarray) -> tuple[float, float]:
+        """PSF widths (sigma_x, sigma_y) at the parameters p, pixels."""
+        if self.n_psf == 0:
+            return self.sigma_fixed
+        if self.n_psf == 1:
+            s = float(np.exp(p[4]))
+            return s, s
+        return float(np.exp(p[4])), float(np.exp(p[5]))
+
+    def select(self, frames: np.ndarray) -> None:
+        self.frames = frames
+        self.tt = self.tt_all[frames]
+        data = self.raw[frames]
+        self.data = data - data.mean(axis=0)
+        self._cache = None
+
+    def profiles(self, p: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+        """Model P (n, K) of the selected frames and its derivatives along x, y and the
+        log widths (one per PSF parameter)."""
+        x0, vx, y0, vy = p[:4]
+        sx, sy = self.widths(p)
+        # the track (giirs.result.track_positions) on the times from t_ref, written out: this
+        # is the hot loop, and tt is computed once
+        xc = (x0 + vx * self.tt)[:, None]
+        yc = (y0 + vy * self.tt)[:, None]
+        smear = vx * self.config.exposure
+        shape = (xc.shape[0], -1)
+        if self.n_psf == 0:
+            px, dpx = profile_and_derivative(xc, smear, self.bounds_r, sx)
+            py, dpy = profile_and_derivative(yc, 0.0, self.bounds_c, sy)
+        else:
+            px, dpx, spx = profile_derivatives(xc, smear, self.bounds_r, sx)
+            py, dpy, spy = profile_derivatives(yc, 0.0, self.bounds_c, sy)
+        model = (px[:, :, None] * py[:, None, :]).reshape(shape)
+        derivs = [(dpx[:, :, None] * py[:, None, :]).reshape(shape),
+                  (px[:, :, None] * dpy[:, None, :]).reshape(shape)]
+        if self.n_psf:
+            # d/dlog(s) = s d/ds
+            ds_x = (sx * spx[:, :, None] * py[:, None, :]).reshape(shape)
+            ds_y = (sy * px[:, :, None] * spy[:, None, :]).reshape(shape)
+            derivs += [ds_x + ds_y] if self.n_psf == 1 else [ds_x, ds_y]
+        if self.weight is not None:
+            model *= self.weight
+            for d in derivs:
+                d *= self.weight
+        return model, derivs
+
+    def _gram(self, model: np.ndarray) -> np.ndarray:
+        n = model.shape[0]
+        sums = model.sum(axis=1)
+        if not self.background:
+            gram = model @ model.T
+            gram *= -1.0 / n
+            gram.flat[:: n + 1] += np.einsum("ik,ik->i", model, model)
+            return gram
+        k = float(self.k_used)
+        gram = np.empty((2 * n, 2 * n))
+        gram[:n, :n] = model @ model.T
+        gram[:n, n:] = sums[:, None]  # <P_i, 1>
+        gram[n:, :n] = sums[None, :]
+        gram[n:, n:] = k
+        gram *= -1.0 / n
+        idx = np.arange(n)
+        gram[idx, idx] += np.einsum("ik,ik->i", model, model)
+        gram[idx, idx + n] += sums
+        gram[idx + n, idx] += sums
+        gram[idx + n, idx + n] += k
+        # A common offset of all b_i is absorbed by B(p): pin it with sum(b) = 0.
+        gram[n:, n:] += 1.0 / n
+        return gram
+
+    def _xt(self, model: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """X^T target for target of shape (..., n, K)."""
+        a = np.einsum("ik,...ik->...i", model, target)
+        if not self.background:
+            return a
+        return np.concatenate([a, target.sum(axis=-1)], axis=-1)
+
+    def _expand(self, model: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Centred X u for u of shape (..., 2n) or (..., n)."""
+        n = model.shape[0]
+        out = u[..., :n, None] * model
+        if self.background:
+            ones = 1.0 if self.weight is None else self.weight
+            out += u[..., n:, None] * ones
+        out -= out.sum(axis=-2, keepdims=True) * (1.0 / n)
+        return out
+
+    def residual_matrix(self, p: np.ndarray) -> tuple:
+        """(r, model, derivatives, gram, u): the noise-scaled residuals (n, K) and what the
+        Jacobian needs, at p (cached: residuals and Jacobian are asked for at one point)."""
+        key = p.tobytes()
+        if self._cache is not None and self._cache[0] == key:
+            return self._cache[1]
+        model, derivs = self.profiles(p)
+        gram = self._gram(model)
+        u = solve(gram, self._xt(model, self.data))
+        r = self.data - self._expand(model, u)
+        r *= 1.0 / self.noise
+        out = (r, model, derivs, gram, u)
+        self._cache = (key, out)
+        return out
+
+    def _prior_residual(self, p: np.ndarray) -> np.ndarray:
+        centre = np.log(self.sigma_fixed[: self.n_psf])
+        # a prior of sigma_prior_px on the width is one of sigma_prior_px / sigma on log(sigma)
+        return (p[4:] - centre) * (np.asarray(self.sigma_fixed[: self.n_psf]) * self.prior)
+
+    def residuals(self, p: np.ndarray) -> np.ndarray:
+        r = self.residual_matrix(p)[0].ravel()
+        if self.prior is None:
+            return r
+        return np.concatenate([r, self._prior_residual(p)])
+
+    def jacobian(self, p: np.ndarray) -> np.ndarray:
+        """Kaufman's variable-projection Jacobian: the derivative of the centred model with the
+        linear parameters held, projected off the span of the centred design."""
+        _, model, derivs, gram, u = self.residual_matrix(p)
+        n = model.shape[0]
+        amp = u[:n, None]
+        g = np.empty((self.n_params,) + model.shape)
+        np.multiply(amp, derivs[0], out=g[0])
+        np.multiply(self.tt[:, None], g[0], out=g[1])
+        np.multiply(amp, derivs[1], out=g[2])
+        np.multiply(self.tt[:, None], g[2], out=g[3])
+        for j in range(self.n_psf):
+            np.multiply(amp, derivs[2 + j], out=g[4 + j])
+        g -= g.sum(axis=1, keepdims=True) * (1.0 / n)
+        w = solve(gram, self._xt(model, g).T).T  # (n_params, n[, 2n])
+        g -= self._expand(model, w)
+        g *= -1.0 / self.noise
+        jac = g.reshape(self.n_params, -1).T
+        if self.prior is None:
+            return jac
+        rows = np.zeros((self.n_psf, self.n_params))
+        rows[:, 4:] = np.diag(np.asarray(self.sigma_fixed[: self.n_psf]) * self.prior)
+        return np.vstack([jac, rows])
+
+    def frame_chi2(self, p: np.ndarray) -> np.ndarray:
+        """Reduced chi-square of every frame (NaN for frames not selected)."""
+        r = self.residual_matrix(p)[0]
+        out = np.full(self.tt_all.shape, np.nan)
+        out[self.frames] = np.einsum("ik,ik->i", r, r) / max(self.k_used, 1)
+        return out
+
+
+def gauss_newton(model: TrackModel, p: np.ndarray, config
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, bool, str]:
+    """Minimise the variable-projection residuals over the non-linear parameters.
+
+    Plain Gauss-Newton steps (halved while they raise the sum of squares) from a seed that is
+    already within a fraction of a pixel take 2-4 evaluations of residuals and Jacobian on the
+    simulator's tracks, fewer than ``least_squares(method="lm")`` needs from the same seed.
+    The stopping rule is statistical (``config.step_tolerance``); MINPACK's Levenberg-Marquardt
+    (``least_squares(method="lm")``) takes over when the steps fail, e.g. from a poor seed.
+
+    Returns
+    -------
+    p : ndarray, shape (n_params,)
+        The solution.
+    p_eval : ndarray, shape (n_params,)
+        The last point where the model was evaluated: p without its final step, which is a
+        small fraction of the standard errors. Amplitudes, chi-square and covariance are taken
+        there rather than paying one more evaluation.
+    jac : ndarray, shape (M, n_params)
+        Jacobian at ``p_eval``.
+    nfev : int
+        Model evaluations.
+    success : bool
+    message : str
+        Why the Gauss-Newton steps gave way to Levenberg-Marquardt and how that ended ("" when
+        the steps converged).
+    """
+    r = model.residuals(p)
+    ss = float(r @ r)
+    nfev = 1
+    why = "Gauss-Newton: out of evaluations"
+    while nfev < config.max_nfev:
+        jac = model.jacobian(p)
+        try:
+            inverse = np.linalg.inv(jac.T @ jac)
+        except np.linalg.LinAlgError:
+            why = "Gauss-Newton: singular normal matrix"
+            break
+        step = -(inverse @ (jac.T @ r))
+        std = np.sqrt(np.abs(np.diag(inverse)))
+        if np.all(np.abs(step) <= np.maximum(config.step_tolerance * std, MIN_STEP)):
+            return p + step, p, jac, nfev, True, ""
+        if model.n_psf:
+            step[4:] = np.clip(step[4:], -MAX_LOG_SIGMA_STEP, MAX_LOG_SIGMA_STEP)
+        for _ in range(MAX_HALVINGS):
+            trial = p + step
+            r_new = model.residuals(trial)
+            nfev += 1
+            ss_new = float(r_new @ r_new)
+            if ss_new <= ss * (1.0 + SS_RISE_TOLERANCE):
+                break
+            step *= 0.5
+        else:
+            why = "Gauss-Newton: no descent"
+            break  # no descent along the Gauss-Newton direction
+        p, r, ss = trial, r_new, ss_new
+    res = least_squares(model.residuals, p, jac=model.jacobian, method="lm",
+                        max_nfev=config.max_nfev, ftol=LM_FTOL, xtol=LM_XTOL,
+                        x_scale=PARAM_SCALE[: model.n_params])
+    return (res.x, res.x, res.jac, nfev + int(res.nfev), bool(res.success),
+            f"{why}; Levenberg-Marquardt: {res.message}")
