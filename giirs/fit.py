@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.stats import chi2 as chi2_distribution
+from scipy.special import chdtrc
 
 from giirs import instrument
 from giirs.geometry import pixel_index
@@ -25,7 +25,7 @@ from giirs.robust import MAD_TO_SIGMA, median
 from giirs.track_model import PSF_MODES, TrackModel, gauss_newton, psf_parameter_count
 
 __all__ = ["LineFit", "fit_track_lsf", "PsfFitConfig", "PsfTrackFit", "fit_track_psf",
-           "FIT_ROW_MARGIN_PX", "MIN_LINE_FRAMES", "MISFIT_P_VALUE", "PSF_MODES"]
+           "FIT_ROW_MARGIN_PX", "MIN_LINE_FRAMES", "MISFIT_P_VALUE", "AIC_CHI2", "PSF_MODES"]
 
 #: Fewest frames a line fit (Eq. 13-14) is made from: two points always lie on a line.
 MIN_LINE_FRAMES = 3
@@ -43,6 +43,11 @@ MIN_FIT_FRAMES = 6
 #: p-value below this: one false alarm in a thousand fits with the right model and the noise
 #: right, while a 30 % wrong width gives p-values far below it (docs/psf.md).
 MISFIT_P_VALUE = 1e-3
+#: Default ``PsfFitConfig.width_test_chi2``: Akaike's criterion, a parameter stays when it
+#: lowers the chi-square by more than 2. At the right 0.3 px it keeps the width fixed in 84 %
+#: of fits (no loss against the known-PSF fit); off by a sixth, the width is kept wherever it
+#: matters (docs/psf.md).
+AIC_CHI2 = 2.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -167,7 +172,11 @@ class PsfFitConfig:
     width_test_chi2 : float or None
         The estimated width is kept only when its Wald statistic against ``sigma_psf`` (the
         chi-square it saves) exceeds this; else the fit is redone with the width held
-        (model choice, docs/psf.md). None keeps the estimate always.
+        (model choice, docs/psf.md). Default ``AIC_CHI2``; None keeps the estimate always.
+    shot_noise_gain : float or None
+        Detector gain, electrons per count: the misfit test's noise variance of a pixel is then
+        noise_sigma^2 + (star counts) / gain. None: no shot noise of the star (the simulator's
+        case; its background shot noise is in the measured noise_sigma).
     exposure : float or None
         Exposure time, seconds; the spot drifts vx * exposure along x during it. None: the
         whole frame period 1 / f (the pipeline takes f from the sequence; a direct call uses
@@ -193,7 +202,8 @@ class PsfFitConfig:
     psf_mode: str = "estimate"
     sigma_y_psf: float | None = None
     sigma_prior_px: float | None = None
-    width_test_chi2: float | None = None
+    width_test_chi2: float | None = AIC_CHI2
+    shot_noise_gain: float | None = None
     exposure: float | None = None
     half_width: int = 2
     fit_background: bool | str = "auto"
@@ -268,6 +278,26 @@ class PsfTrackFit(TrajectoryFit):
     def position_sigma(self) -> np.ndarray:
         """Standard errors of (x0, vx, y0, vy) from :attr:`covariance`."""
         return np.sqrt(np.clip(np.diag(self.covariance), 0.0, None))
+
+    def trust_record(self) -> dict:
+        """The result-record keys that say how far to trust this fit (docs/results.md):
+        ``psf`` (the widths and their errors), ``position_sigma`` (standard errors of the
+        trajectory, residual-scaled) and ``misfit`` (the chi-square test of the residuals)."""
+        def num(v: float) -> float | None:
+            return float(v) if np.isfinite(v) else None
+
+        err = self.position_sigma
+        return {
+            "psf": {"model": "gaussian", "mode": self.psf_mode,
+                    "sigma": num(self.psf_sigma[0]), "sigma_y": num(self.psf_sigma[1]),
+                    "sigma_err": num(self.psf_sigma_err[0]),
+                    "sigma_y_err": num(self.psf_sigma_err[1])},
+            "position_sigma": {k: num(v) for k, v in zip(("x0", "vx", "y0", "vy"), err,
+                                                         strict=True)},
+            "misfit": {"chi2": num(self.chi2), "dof": int(self.dof),
+                       "p_value": num(self.p_value), "flagged": self.misfit,
+                       "threshold": MISFIT_P_VALUE},
+        }
 
     @property
     def flux(self) -> float:
@@ -423,6 +453,12 @@ def _assemble(model: TrackModel, fit: _Fit, t_ref: float, n: int, config: PsfFit
     dof = max(n_used * model.k_used - model.n_params - n_lin - model.k_used, 1)
     chi2_total = float(np.einsum("ik,ik->", r, r))
     scale = max(chi2_total / dof, 1.0)
+    chi2_test = chi2_total
+    if config.shot_noise_gain:
+        # the star's own photon noise in each pixel: counts A_i P_ip over the gain
+        star = np.clip(u[:n_used, None] * model.residual_matrix(p_eval)[1], 0.0, None)
+        var = model.noise**2 + star / config.shot_noise_gain
+        chi2_test = float(np.sum(r * r * (model.noise**2 / var)))
     try:
         cov_all = np.linalg.inv(jac.T @ jac) * scale
     except np.linalg.LinAlgError:
@@ -440,4 +476,4 @@ def _assemble(model: TrackModel, fit: _Fit, t_ref: float, n: int, config: PsfFit
     x0, vx, y0, vy = (float(v) for v in p[:4])
     return PsfTrackFit(x0, vx, y0, vy, t_ref, cov_all[:4, :4], amp, bkg, use, chi2,
                        success, int(nfev), message, model.config.psf_mode, widths, errors,
-                       chi2_total, int(dof), float(chi2_distribution.sf(chi2_total, dof)))
+                       chi2_test, int(dof), float(chdtrc(dof, chi2_test)))

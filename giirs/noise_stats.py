@@ -34,7 +34,8 @@ import numpy as np
 from giirs import instrument
 from giirs.robust import mad_sigma, median, row_medians
 
-__all__ = ["estimate_pixel_noise", "sky_level_varies", "region_level_varies"]
+__all__ = ["estimate_pixel_noise", "temporal_noise_sigma", "sky_level_varies",
+           "region_level_varies"]
 
 #: Sky-level test: values beyond this many noise sigmas from the sky level (stars, impulse
 #: hits) are clipped before the frame means are taken.
@@ -45,6 +46,9 @@ SKY_CHANGE_STANDARD_ERRORS = 8.0
 #: Region test: the frame medians must spread (1.4826 MAD) over this many standard errors of
 #: one median.
 REGION_CHANGE_STANDARD_ERRORS = 4.0
+#: Precise noise: frame differences beyond this many robust sigmas (stars, impulse hits) are
+#: left out of the variance; a normal sample loses 6e-7 of its values and 1e-5 of its variance.
+NOISE_CLIP_SIGMA = 5.0
 #: Standard error of the median of K normal values, in sigma / sqrt(K) (sqrt(pi / 2)).
 MEDIAN_STANDARD_ERROR = 1.25
 
@@ -74,6 +78,41 @@ def estimate_pixel_noise(frames: np.ndarray, step: int = 3) -> float:
     diff = np.subtract(frames[a, ::step, ::step], frames[a - 1, ::step, ::step],
                        dtype=np.float32)
     return mad_sigma(diff) / float(np.sqrt(2.0))
+
+
+def temporal_noise_sigma(frames: np.ndarray, pairs: int = 2) -> float:
+    """Per-pixel temporal noise sigma from the clipped variance of frame differences.
+
+    Unlike :func:`estimate_pixel_noise`, whose median of integer differences moves in steps
+    of a count, the variance of the differences of ``pairs`` pairs of middle frames over every
+    pixel (0.2 million values) is continuous and pins sigma to about 0.2 %, rounding included:
+    what the chi-square test of the PSF fit (giirs.fit.MISFIT_P_VALUE) needs, since a 3 % error
+    in sigma moves a chi-square of 2000 degrees of freedom by 3 of its standard deviations.
+    Each difference's median is removed first (a sky level that changes between frames), and
+    differences beyond ``NOISE_CLIP_SIGMA`` robust sigmas (stars, impulse hits) left out.
+
+    Parameters
+    ----------
+    frames : ndarray, shape (C, N_x, N_y)
+        Raw frames, counts; C >= 2.
+    pairs : int
+        Number of consecutive frame pairs about the middle of the sequence.
+
+    Returns
+    -------
+    float
+        Noise standard deviation, counts (0 for frames without temporal noise).
+    """
+    n = frames.shape[0]
+    lo = max(n // 2 - pairs, 0)
+    hi = min(lo + pairs + 1, n)
+    diff = np.subtract(frames[lo + 1 : hi], frames[lo : hi - 1], dtype=np.float32)
+    diff = diff.reshape(diff.shape[0], -1)
+    # the level of each difference from a sample (a changing sky), then the robust scale
+    diff -= np.median(diff[:, ::7], axis=1, keepdims=True)
+    scale = max(mad_sigma(diff[:, ::7]), 0.5)  # integer differences: the MAD may be 0
+    kept = diff[np.abs(diff) <= NOISE_CLIP_SIGMA * scale]
+    return float(np.sqrt(np.mean(kept.astype(np.float64) ** 2) / 2.0)) if kept.size else 0.0
 
 
 def sky_level_varies(frames: np.ndarray, noise_sigma: float, step: int = 8) -> bool:

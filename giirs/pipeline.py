@@ -44,7 +44,7 @@ from giirs.fit import (
 from giirs.fusion import fuse
 from giirs.geometry import on_detector, pixel_index
 from giirs.noise import exclusion_masks, global_mask, remove_fixed_noise
-from giirs.noise_stats import estimate_pixel_noise
+from giirs.noise_stats import estimate_pixel_noise, temporal_noise_sigma
 from giirs.recorder import NullRecorder, Recorder
 from giirs.result import FramePosition, SequenceResult, StarResult
 from giirs.segment import PAPER_ALPHA, segment, segmentation_thresholds
@@ -211,6 +211,7 @@ def measure_track(
     unclipped: np.ndarray | None = None,
     segmented: np.ndarray | None = None,
     neighbours_y: tuple[float, ...] = (),
+    fit_noise_sigma: float | None = None,
 ) -> StarMeasurement:
     """Centres of mass (Eq. 12), line fit (Eq. 13-14) and, if configured, the PSF fit of a track.
 
@@ -218,7 +219,9 @@ def measure_track(
     region of interest only (the same per-pixel arithmetic, on fewer pixels), or taken with
     the centres of mass from the stack detector's checks (``candidate.evidence``).
     ``neighbours_y`` are the y of other tracks close by: the PSF fit keeps to the columns
-    before the midpoint towards each.
+    before the midpoint towards each. ``fit_noise_sigma`` is the noise the PSF fit's
+    chi-square test and covariance take (default ``noise_sigma``; the pipeline passes the
+    precise :func:`giirs.noise_stats.temporal_noise_sigma`).
     """
     shape = frames.shape[1:]
     x_pred, y_pred = candidate.positions(times)
@@ -288,7 +291,8 @@ def measure_track(
         limits = (max(below, default=-np.inf), min(above, default=np.inf))
         try:
             psf = fit_track_psf(roi.cut(frames), times, seed, origin=roi.origin,
-                                noise_sigma=noise_sigma, config=config.psf, frames_mask=visible,
+                                noise_sigma=noise_sigma if fit_noise_sigma is None
+                                else fit_noise_sigma, config=config.psf, frames_mask=visible,
                                 saturation=config.saturation,
                                 y_limits=None if limits == (-np.inf, np.inf) else limits)
             fallback = _psf_rejection(psf, seed)
@@ -362,9 +366,7 @@ def _star_result(m: StarMeasurement, times: np.ndarray) -> StarResult:
         extra["fit_lsf"] = {"x0": m.lsf.x0, "vx": m.lsf.vx, "y0": m.lsf.y0, "vy": m.lsf.vy,
                             "t_ref": m.lsf.t_ref, "rms": m.lsf.rms}
     if m.psf is not None:
-        err = np.sqrt(np.clip(np.diag(m.psf.covariance), 0, None))
-        extra["fit_sigma"] = {"x0": float(err[0]), "vx": float(err[1]), "y0": float(err[2]),
-                              "vy": float(err[3])}
+        extra.update(m.psf.trust_record())  # psf, position_sigma, misfit
         extra["frames_used"] = int(m.psf.frames_used.sum())
     return StarResult(fit=fit, frames=frames, residual_rms=rms, flux=flux, extra=extra)
 
@@ -550,6 +552,9 @@ def _run(sequence: Sequence, config: PipelineConfig, recorder: Recorder) -> Sequ
         config = dataclasses.replace(
             config, psf=dataclasses.replace(config.psf, exposure=1.0 / sequence.frame_rate))
     reach = config.psf.half_width + FIT_ROW_MARGIN_PX  # how far the fit reaches past a track
+    # the PSF fit's chi-square test needs sigma to a fraction of a per cent (its docstring)
+    fit_sigma = (max(temporal_noise_sigma(frames), instrument.ROUNDING_SIGMA)
+                 if accepted and config.refine == "psf" else None)
     for cand in accepted:
         # tracks whose fitted columns would overlap (same rows, within a region width in y)
         neighbours = tuple(o.y_ref for o in accepted if o is not cand
@@ -557,6 +562,7 @@ def _run(sequence: Sequence, config: PipelineConfig, recorder: Recorder) -> Sequ
                            and min(o.x0, o.x1) - reach < max(cand.x0, cand.x1)
                            and max(o.x0, o.x1) + reach > min(cand.x0, cand.x1))
         m = measure_track(frames, times, cand, n_s=n_s, noise_sigma=sigma, config=config,
+                          fit_noise_sigma=fit_sigma,
                           denoised=denoised, unclipped=unclipped,
                           segmented=segmented if config.detector == "line" else None,
                           neighbours_y=neighbours)
