@@ -137,3 +137,67 @@ def test_crlb_unknown_fixed_noise() -> None:
     # which raises the variance by about 24 / 19 at most.
     for k in (0, 1):
         assert np.mean(unknown[k]) <= np.sqrt(24 / 19) * np.mean(known[k])
+
+
+def _numerical_fisher_cov(x0, y0, times, energy, sigma_n, sigma_psf, psf_free):
+    """Covariance bound from a Fisher matrix by central differences of rendered means
+    (giirs.psf.render_spot, not the bound's own profile derivatives), each pixel's fixed noise
+    unknown (the gradients centred in time), the per-frame energy known."""
+    from giirs.psf import render_spot
+
+    v = float(instrument.drift_velocity(0.0))
+    t_ref = float(np.mean(times))
+
+    def mean_counts(p):
+        x, vx, y, vy, s = p
+        cube = np.zeros((len(times), 40, 16))
+        for i, t in enumerate(times):
+            render_spot(cube[i], x + vx * (t - t_ref), y + vy * (t - t_ref), energy, s,
+                        smear_x=vx / 3.0, half_width=5)
+        return cube.reshape(len(times), -1)
+
+    p0 = np.array([x0, v, y0, 0.0, sigma_psf])
+    steps = np.array([1e-4, 1e-5, 1e-4, 1e-5, 1e-5])
+    n_par = 5 if psf_free else 4
+    grads = []
+    for k in range(n_par):
+        dp = np.zeros(5)
+        dp[k] = steps[k]
+        g = (mean_counts(p0 + dp) - mean_counts(p0 - dp)) / (2 * steps[k])
+        grads.append((g - g.mean(axis=0)).ravel())
+    g = np.array(grads)
+    return np.linalg.inv(g @ g.T / sigma_n**2)[:4, :4]
+
+
+@pytest.mark.parametrize("y_phase", [0.1, 0.3])
+def test_crlb_with_the_psf_width_as_nuisance_against_numerical_fisher(y_phase) -> None:
+    times = np.arange(24) / 3.0
+    x0, y0, energy, sigma_n = 20.3, 8.0 + y_phase, 400.0, 3.0
+    for sigma_psf in (0.25, 0.4):
+        known = trajectory_crlb(x0, y0, times, energy, sigma_n, sigma_psf=sigma_psf,
+                                quantized=False)[2]
+        free = trajectory_crlb(x0, y0, times, energy, sigma_n, sigma_psf=sigma_psf,
+                               quantized=False, psf="free")[2]
+        for cov, psf_free in ((known, False), (free, True)):
+            ref = _numerical_fisher_cov(x0, y0, times, energy, sigma_n, sigma_psf, psf_free)
+            np.testing.assert_allclose(np.diag(cov), np.diag(ref), rtol=2e-3)
+        # a nuisance parameter can only raise the bound; at this phase y0 and the width share
+        # information (the pixel edges are not symmetric about the spot), so it does
+        assert np.all(np.diag(free) >= np.diag(known) * (1 - 1e-12))
+        assert free[2, 2] > 1.02 * known[2, 2]
+
+
+def test_crlb_nuisance_width_costs_nothing_where_the_cross_information_vanishes() -> None:
+    # y phase 0 or 0.5: the spot is symmetric about its pixel's centre or edge along y, the
+    # derivative of the means along y is odd there and the one along the width even, so their
+    # cross-information is zero and y0's bound is the known-PSF one.
+    times = np.arange(24) / 3.0
+    for y0 in (8.0, 8.5):
+        _, sy_k, _ = trajectory_crlb(20.3, y0, times, 300.0, 4.0)
+        _, sy_f, _ = trajectory_crlb(20.3, y0, times, 300.0, 4.0, psf="free")
+        np.testing.assert_allclose(sy_f, sy_k, rtol=1e-9)
+        # two widths: y's own width is then also free, and still orthogonal to y0 there
+        _, sy_xy, _ = trajectory_crlb(20.3, y0, times, 300.0, 4.0, psf="free_xy")
+        np.testing.assert_allclose(sy_xy, sy_k, rtol=1e-9)
+    with pytest.raises(ValueError):
+        trajectory_crlb(20.3, 8.0, times, 300.0, 4.0, psf="unknown")
