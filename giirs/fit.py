@@ -252,6 +252,9 @@ class PsfTrackFit(TrajectoryFit):
         Chi-square of the pixel residuals of the frames used, and its degrees of freedom.
     p_value : float
         Probability of a chi-square at least this large if the model and noise are right.
+    psf_covariance : ndarray, shape (2, 2)
+        Covariance of the estimated (sigma_x, sigma_y), pixels^2 (NaN where held); what a
+        calibration over many sequences weights each fit's widths by (giirs.psf_calibration).
     """
 
     covariance: np.ndarray
@@ -268,6 +271,8 @@ class PsfTrackFit(TrajectoryFit):
     chi2: float = float("nan")
     dof: int = 0
     p_value: float = float("nan")
+    psf_covariance: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.full((2, 2), np.nan))
 
     @property
     def misfit(self) -> bool:
@@ -291,7 +296,8 @@ class PsfTrackFit(TrajectoryFit):
             "psf": {"model": "gaussian", "mode": self.psf_mode,
                     "sigma": num(self.psf_sigma[0]), "sigma_y": num(self.psf_sigma[1]),
                     "sigma_err": num(self.psf_sigma_err[0]),
-                    "sigma_y_err": num(self.psf_sigma_err[1])},
+                    "sigma_y_err": num(self.psf_sigma_err[1]),
+                    "covariance": [[num(v) for v in row] for row in self.psf_covariance]},
             "position_sigma": {k: num(v) for k, v in zip(("x0", "vx", "y0", "vy"), err,
                                                          strict=True)},
             "misfit": {"chi2": num(self.chi2), "dof": int(self.dof),
@@ -467,13 +473,16 @@ def _assemble(model: TrackModel, fit: _Fit, t_ref: float, n: int, config: PsfFit
     widths = model.widths(p)
     # d sigma = sigma d log(sigma)
     log_err = np.sqrt(np.clip(np.diag(cov_all)[4:], 0.0, None))
+    psf_cov = np.full((2, 2), np.nan)
     if model.n_psf == 0:
         errors = (float("nan"), float("nan"))
     elif model.n_psf == 1:
         errors = (widths[0] * float(log_err[0]),) * 2
+        psf_cov[:] = errors[0] ** 2
     else:
         errors = (widths[0] * float(log_err[0]), widths[1] * float(log_err[1]))
+        psf_cov = cov_all[4:, 4:] * np.outer(widths, widths)
     x0, vx, y0, vy = (float(v) for v in p[:4])
     return PsfTrackFit(x0, vx, y0, vy, t_ref, cov_all[:4, :4], amp, bkg, use, chi2,
                        success, int(nfev), message, model.config.psf_mode, widths, errors,
-                       chi2_test, int(dof), float(chdtrc(dof, chi2_test)))
+                       chi2_test, int(dof), float(chdtrc(dof, chi2_test)), psf_cov)

@@ -332,7 +332,8 @@ def psf_seed(line: LineFit, config: PsfFitConfig) -> LineFit:
     Along y the track keeps one sub-pixel phase, so the line carries the centre of mass's
     phase error (up to ~0.1 px); without it the fit needs about one Gauss-Newton step less.
     """
-    return dataclasses.replace(line, y0=float(correct_com_phase(line.y0, config.sigma_psf)))
+    sigma_y = config.sigma_psf if config.sigma_y_psf is None else config.sigma_y_psf
+    return dataclasses.replace(line, y0=float(correct_com_phase(line.y0, sigma_y)))
 
 
 def _star_result(m: StarMeasurement, times: np.ndarray) -> StarResult:
@@ -451,6 +452,8 @@ def process(
     sequence: Sequence,
     config: PipelineConfig | None = None,
     recorder: Recorder | None = None,
+    *,
+    psf_calibration: Any = None,
 ) -> SequenceResult:
     """Run the pipeline on one sequence.
 
@@ -461,6 +464,9 @@ def process(
         Default: ``PipelineConfig()`` (ours).
     recorder : Recorder, optional
         Receives every intermediate (see ``giirs.recorder``); default records nothing.
+    psf_calibration : giirs.psf_calibration.PsfCalibration, optional
+        A PSF calibrated from many sequences: the trajectory fit holds its widths
+        (``psf_calibration.apply(config)``).
 
     Returns
     -------
@@ -468,6 +474,8 @@ def process(
         Never raises for a bad sequence: errors become ``status="error"`` with the reason.
     """
     config = config or PipelineConfig()
+    if psf_calibration is not None:
+        config = psf_calibration.apply(config)
     recorder = recorder or NullRecorder()
     recorder.begin(sequence, config)
     started = time.perf_counter()

@@ -1,0 +1,260 @@
+"""PSF calibration from many sequences, without ground truth.
+
+One sequence cannot tell the PSF's y width from its y position well: the track keeps one
+sub-pixel y phase, and at most phases a wider PSF and a shifted centre change the pixels alike
+(docs/psf.md). Over a day or a month of sequences the stars fall at every y phase, and at
+phases near a pixel's centre or edge the y width is orthogonal to the position. So each
+sequence's fit with both widths free (``PsfFitConfig(psf_mode="estimate_xy")``) gives the widths
+with their covariance, and the information-weighted mean over all of them,
+
+    sigma = (sum_k C_k^-1)^-1 sum_k C_k^-1 sigma_k,
+
+is the pooled estimate (one Gauss-Newton step of the joint maximum likelihood in which the
+widths are common and every trajectory its own): the effective PSF of the instrument, in the
+sense of Anderson & King (PASP 112, 2000) restricted to the pixel-integrated, smeared Gaussian
+family of ``giirs.psf``. Fits that did not stand (no PSF fit, non-finite widths, a singular
+covariance) are left out. The PSF fit of ``giirs process --psf FILE`` then holds these widths.
+
+The file is JSON with ``format_version``, the model and its parameters, and what it was built
+from (inputs, their count, the date, the giirs version, the pipeline configuration);
+:meth:`PsfCalibration.load` checks every value, since the file comes from outside.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import json
+import math
+import os
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["FORMAT_VERSION", "PsfCalibration", "PsfCalibrationError", "build_calibration",
+           "pool_widths", "MIN_SEQUENCES"]
+
+#: Version of the calibration file format; :meth:`PsfCalibration.load` refuses others.
+FORMAT_VERSION = 1
+#: Models a calibration file may name.
+MODELS = ("gaussian",)
+#: Fewest usable fits a calibration is built from: fewer cannot cover the y phases.
+MIN_SEQUENCES = 3
+#: Plausible PSF widths, pixels: beyond them the file is taken as corrupt, not as a PSF.
+SIGMA_RANGE_PX = (0.02, 5.0)
+
+
+class PsfCalibrationError(ValueError):
+    """A calibration file or its contents are not usable (names the file and the problem)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PsfCalibration:
+    """The calibrated PSF and what it was built from.
+
+    Attributes
+    ----------
+    sigma_x, sigma_y : float
+        Gaussian widths along x (drift) and y, pixels.
+    sigma_x_err, sigma_y_err : float
+        Their standard errors from the pooled information, pixels.
+    n_sequences : int
+        Fits pooled.
+    inputs : tuple of str
+        Names of the sequences (file names or SEQIDs).
+    created : str
+        ISO 8601 UTC time the calibration was built.
+    giirs_version : str
+    config : dict
+        The pipeline configuration of the per-sequence fits (``PipelineConfig.to_dict()``).
+    model : str
+        ``"gaussian"``: a pixel-integrated Gaussian, smeared along x by the drift.
+    """
+
+    sigma_x: float
+    sigma_y: float
+    sigma_x_err: float
+    sigma_y_err: float
+    n_sequences: int
+    inputs: tuple[str, ...] = ()
+    created: str = ""
+    giirs_version: str = ""
+    config: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    model: str = "gaussian"
+
+    def apply(self, config: Any = None) -> Any:
+        """The pipeline configuration (default ``PipelineConfig()``) with this PSF held in the
+        trajectory fit (``psf_mode="fixed"``, ``sigma_psf`` = sigma_x, ``sigma_y_psf`` =
+        sigma_y)."""
+        from giirs.pipeline import PipelineConfig
+
+        config = PipelineConfig() if config is None else config
+        psf = dataclasses.replace(config.psf, psf_mode="fixed", sigma_psf=self.sigma_x,
+                                  sigma_y_psf=self.sigma_y)
+        return dataclasses.replace(config, psf=psf)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "format_version": FORMAT_VERSION,
+            "model": self.model,
+            "parameters": {"sigma_x": self.sigma_x, "sigma_y": self.sigma_y,
+                           "sigma_x_err": self.sigma_x_err, "sigma_y_err": self.sigma_y_err},
+            "built_from": {"n_sequences": self.n_sequences, "inputs": list(self.inputs),
+                           "created": self.created, "giirs_version": self.giirs_version,
+                           "config": dict(self.config)},
+        }
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the calibration as indented JSON, atomically (giirs.outputs)."""
+        from giirs.outputs import write_text
+
+        return write_text(path, json.dumps(self.to_dict(), indent=2, sort_keys=False) + "\n")
+
+    @classmethod
+    def from_dict(cls, doc: Any, source: str = "calibration") -> PsfCalibration:
+        """The calibration a :meth:`to_dict` document describes, every value checked.
+
+        Raises
+        ------
+        PsfCalibrationError
+            Naming ``source`` and the key that is missing or wrong.
+        """
+        def fail(what: str) -> PsfCalibrationError:
+            return PsfCalibrationError(f"{source}: {what}")
+
+        if not isinstance(doc, Mapping):
+            raise fail(f"must be a JSON object, got {type(doc).__name__}")
+        version = doc.get("format_version")
+        if version != FORMAT_VERSION:
+            raise fail(f"format_version must be {FORMAT_VERSION}, got {version!r}")
+        if doc.get("model") not in MODELS:
+            raise fail(f"model must be one of {MODELS}, got {doc.get('model')!r}")
+        params, built = doc.get("parameters"), doc.get("built_from")
+        if not isinstance(params, Mapping) or not isinstance(built, Mapping):
+            raise fail("needs the objects 'parameters' and 'built_from'")
+
+        def number(key: str, lo: float, hi: float) -> float:
+            v = params.get(key)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise fail(f"parameters.{key} must be a finite number, got {v!r}")
+            if not lo <= v <= hi:
+                raise fail(f"parameters.{key} = {v} is outside {lo}..{hi} px")
+            return float(v)
+
+        n = built.get("n_sequences")
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise fail(f"built_from.n_sequences must be a positive integer, got {n!r}")
+        inputs = built.get("inputs", [])
+        if not isinstance(inputs, list) or not all(isinstance(i, str) for i in inputs):
+            raise fail("built_from.inputs must be a list of names")
+        config = built.get("config", {})
+        if not isinstance(config, Mapping):
+            raise fail("built_from.config must be an object")
+        return cls(number("sigma_x", *SIGMA_RANGE_PX), number("sigma_y", *SIGMA_RANGE_PX),
+                   number("sigma_x_err", 0.0, SIGMA_RANGE_PX[1]),
+                   number("sigma_y_err", 0.0, SIGMA_RANGE_PX[1]), n, tuple(inputs),
+                   str(built.get("created", "")), str(built.get("giirs_version", "")),
+                   dict(config), str(doc["model"]))
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> PsfCalibration:
+        """Read and check a calibration file.
+
+        Raises
+        ------
+        PsfCalibrationError
+            For a file that cannot be read, is not JSON, or has a bad version or value.
+        """
+        try:
+            doc = json.loads(Path(path).read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise PsfCalibrationError(f"{path}: cannot read a JSON calibration ({exc})") from None
+        return cls.from_dict(doc, str(path))
+
+
+def pool_widths(widths: np.ndarray, covariances: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Information-weighted mean of per-sequence width estimates.
+
+    Parameters
+    ----------
+    widths : ndarray, shape (K, 2)
+        (sigma_x, sigma_y) of each fit, pixels.
+    covariances : ndarray, shape (K, 2, 2)
+        Their covariances, pixels^2.
+
+    Returns
+    -------
+    mean : ndarray, shape (2,)
+    covariance : ndarray, shape (2, 2)
+        (sum_k C_k^-1)^-1, the covariance of the mean.
+    """
+    info = np.linalg.inv(covariances)
+    total = info.sum(axis=0)
+    cov = np.linalg.inv(total)
+    return cov @ np.einsum("kij,kj->i", info, widths), cov
+
+
+def _usable(star: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    psf = star.extra.get("psf")
+    if not psf or psf.get("mode") != "estimate_xy":
+        return None
+    try:
+        w = np.array([psf["sigma"], psf["sigma_y"]], float)
+        c = np.array(psf["covariance"], float)
+    except (KeyError, TypeError, ValueError):
+        return None
+    if not (np.all(np.isfinite(w)) and c.shape == (2, 2) and np.all(np.isfinite(c))
+            and np.linalg.det(c) > 0 and c[0, 0] > 0):
+        return None
+    return w, c
+
+
+def build_calibration(sequences: Iterable[Any], config: Any = None, *,
+                      names: Iterable[str] | None = None) -> PsfCalibration:
+    """Calibrate the PSF widths from many sequences (no truth needed).
+
+    Parameters
+    ----------
+    sequences : iterable of giirs.sequence.Sequence
+        The sequences of a day or a month (any stars, any y phases).
+    config : PipelineConfig, optional
+        The pipeline (default ``PipelineConfig()``); its PSF fit is run with both widths free
+        (``psf_mode="estimate_xy"``, no model choice) and every star it fitted is pooled.
+    names : iterable of str, optional
+        What to record as the inputs (default the SEQIDs).
+
+    Returns
+    -------
+    PsfCalibration
+
+    Raises
+    ------
+    ValueError
+        If fewer than ``MIN_SEQUENCES`` fits could be pooled.
+    """
+    from giirs import __version__
+    from giirs.pipeline import PipelineConfig, process
+
+    config = PipelineConfig() if config is None else config
+    fit_config = dataclasses.replace(config, psf=dataclasses.replace(
+        config.psf, psf_mode="estimate_xy", width_test_chi2=None, sigma_y_psf=None))
+    widths, covs, seen = [], [], []
+    for seq in sequences:
+        seen.append(seq.seq_id)
+        result = process(seq, fit_config)
+        for star in result.stars:
+            got = _usable(star)
+            if got is not None:
+                widths.append(got[0])
+                covs.append(got[1])
+    if len(widths) < MIN_SEQUENCES:
+        raise ValueError(f"a PSF calibration needs at least {MIN_SEQUENCES} fitted stars, "
+                         f"got {len(widths)} from {len(seen)} sequences")
+    mean, cov = pool_widths(np.array(widths), np.array(covs))
+    created = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+    return PsfCalibration(float(mean[0]), float(mean[1]), float(np.sqrt(cov[0, 0])),
+                          float(np.sqrt(cov[1, 1])), len(widths),
+                          tuple(names) if names is not None else tuple(seen), created,
+                          __version__, config.to_dict())
