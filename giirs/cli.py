@@ -23,6 +23,7 @@ from giirs.outputs import OutputFolderError
 COMMAND_MODULES: tuple[str, ...] = (
     "giirs.commands.simulate",
     "giirs.commands.process",
+    "giirs.commands.calibrate",
     "giirs.commands.reproduce",
     "giirs.commands.demo",
     "giirs.commands.view",

@@ -67,6 +67,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "ends)")
     p.add_argument("--force", action="store_true",
                    help="process every input again, even those whose result is complete")
+    p.add_argument("--psf", type=Path, default=None, metavar="FILE",
+                   help="a PSF calibration written by giirs calibrate: the trajectory fit "
+                        "holds its widths (default: the width is estimated per sequence)")
 
 
 def config_for(method: str):
@@ -96,8 +99,17 @@ def run(args: argparse.Namespace) -> int:
         return 2
     from giirs.batch.engines import EngineError
 
+    config = config_for(args.method)
+    if args.psf is not None:
+        from giirs.psf_calibration import PsfCalibration, PsfCalibrationError
+
+        try:
+            config = PsfCalibration.load(args.psf).apply(config)
+        except PsfCalibrationError as exc:
+            print(f"giirs process: {exc}", file=sys.stderr)
+            return 2
     try:
-        report = run_batch(paths, args.out, config_for(args.method), record=args.record,
+        report = run_batch(paths, args.out, config, record=args.record,
                            workers=args.workers, scheduler=args.scheduler, chunk=args.chunk,
                            force=args.force, progress=not args.no_progress)
     except EngineError as exc:

@@ -1,0 +1,83 @@
+"""``giirs calibrate INPUTS... --out psf.json``: a PSF calibration from many sequences.
+
+Reads the sequences (files, folders, patterns, list files: ``giirs.batch.find_sequences``),
+fits each one's stars with both PSF widths free and pools the widths by their information
+(``giirs.psf_calibration``; no ground truth needed), and writes the calibration file that
+``giirs process --psf FILE`` applies. Files that break the input contract are skipped with one
+line each. Exit code 0 when written, 1 when too few stars could be fitted, 2 for a usage error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from giirs.commands.options import add_command
+from giirs.sequence import SEQUENCE_SUFFIXES
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = add_command(
+        sub, "calibrate", run,
+        help="calibrate the PSF from many sequences (no truth needed): a JSON file for "
+             "giirs process --psf",
+        description="Fit every star of the sequences with the PSF's x and y widths free and "
+        "pool the widths over all of them by their information: the y width, which one "
+        "sequence ties to the y position, is pinned by the stars at every y phase. Writes a "
+        "versioned, human-readable JSON file naming the model, its parameters and what it was "
+        "built from (docs/psf.md). Exit code 0 when written, 1 if fewer than 3 stars could be "
+        "fitted, 2 for a usage error.",
+    )
+    p.add_argument("inputs", nargs="*", type=Path, metavar="SEQ",
+                   help=f"sequence files ({', '.join(SEQUENCE_SUFFIXES)}), folders of them, or "
+                        "quoted glob patterns")
+    p.add_argument("-r", "--recursive", action="store_true",
+                   help="search the folders given at every depth")
+    p.add_argument("--files-from", type=Path, action="append", default=[], metavar="LIST",
+                   help="a text file naming one input per line; may be repeated")
+    p.add_argument("--out", type=Path, required=True, metavar="FILE",
+                   help="the calibration file to write, e.g. psf.json")
+
+
+def run(args: argparse.Namespace) -> int:
+    from giirs.batch import find_sequences
+    from giirs.psf_calibration import build_calibration
+    from giirs.sequence import SequenceError, read_sequence
+
+    if not args.inputs and not args.files_from:
+        print("giirs calibrate: no input given (SEQ ... or --files-from LIST)", file=sys.stderr)
+        return 2
+    if args.out.is_dir():
+        print(f"giirs calibrate: --out {args.out} is a folder; give the file to write",
+              file=sys.stderr)
+        return 2
+    try:
+        paths = find_sequences(args.inputs, recursive=args.recursive,
+                               list_files=args.files_from)
+    except (FileNotFoundError, UnicodeDecodeError) as exc:
+        print(f"giirs calibrate: {exc}", file=sys.stderr)
+        return 2
+    names: list[str] = []
+
+    def sequences():
+        for path in paths:
+            try:
+                seq = read_sequence(path)
+            except SequenceError as exc:
+                print(f"skipped: {exc}", file=sys.stderr)
+                continue
+            names.append(path.name)
+            yield seq
+
+    try:
+        calibration = build_calibration(sequences())
+    except ValueError as exc:
+        print(f"giirs calibrate: {exc}", file=sys.stderr)
+        return 1
+    calibration = type(calibration)(**{**calibration.__dict__, "inputs": tuple(names)})
+    calibration.save(args.out)
+    print(f"{args.out}: sigma_x = {calibration.sigma_x:.4f} +- {calibration.sigma_x_err:.4f} "
+          f"px, sigma_y = {calibration.sigma_y:.4f} +- {calibration.sigma_y_err:.4f} px from "
+          f"{calibration.n_sequences} stars of {len(names)} sequences")
+    return 0

@@ -1,0 +1,151 @@
+"""PSF calibration from many sequences without truth (giirs.psf_calibration, giirs calibrate).
+
+The sequences carry an elliptical Gaussian (sigma_x 0.27, sigma_y 0.36 px) rendered by brute
+force (tests/psf_render.py, not giirs.psf) at random y phases: one sequence ties the y width to
+the y position, the pool of them does not. The calibration must recover both widths, say what
+it was built from, refuse bad files clearly, and take the calibrated fit's y error well below
+that of the per-sequence estimate.
+"""
+
+import json
+
+import numpy as np
+import pytest
+from psf_render import SHAPE, TIMES, V, gaussian, render_track
+
+from giirs import instrument
+from giirs.cli import main
+from giirs.pipeline import PipelineConfig, process
+from giirs.psf_calibration import (
+    FORMAT_VERSION,
+    PsfCalibration,
+    PsfCalibrationError,
+    build_calibration,
+    pool_widths,
+)
+from giirs.sequence import Sequence, write_sequence
+
+SIGMA_X, SIGMA_Y = 0.27, 0.36
+ENERGY = float(instrument.star_energy(5.0))
+X_AT_REF = 120.0
+
+
+def _sequences(n, sigma_n=3.0, seed=0):
+    """Full-size sequences (24, 256, 330) with the star's rendered stamp pasted in."""
+    rng = np.random.default_rng(seed)
+    bg = 200.0 + 3.0 * rng.standard_normal((256, 330))
+    out, truth = [], []
+    for k in range(n):
+        y_phase = (k + rng.uniform()) / n - 0.5
+        x_local, y_local = 14.0 + rng.uniform(), 5.0 + y_phase
+        stamp = render_track(x_local, y_local, ENERGY, gaussian(SIGMA_X, SIGMA_Y), n_sub=10,
+                             n_t=6)
+        frames = np.broadcast_to(bg, (24, 256, 330)).copy()
+        r0, c0 = int(X_AT_REF) - 14, 160
+        frames[:, r0:r0 + SHAPE[0], c0:c0 + SHAPE[1]] += stamp
+        frames += sigma_n * rng.standard_normal(frames.shape)
+        seq = Sequence(np.round(frames).astype(np.uint16), TIMES.copy(), 90.0, 0.0,
+                       "2017-04-12T04:00:00", seq_id=f"ell_{k:02d}")
+        out.append(seq)
+        truth.append((r0 + x_local, c0 + y_local))
+    return out, truth
+
+
+@pytest.fixture(scope="module")
+def sequences():
+    return _sequences(14)
+
+
+@pytest.fixture(scope="module")
+def calibration(sequences):
+    return build_calibration(sequences[0])
+
+
+def test_pooled_widths_recover_an_elliptical_psf_without_truth(calibration):
+    assert calibration.n_sequences == 14
+    assert calibration.sigma_x == pytest.approx(SIGMA_X, abs=4 * calibration.sigma_x_err + 2e-3)
+    assert calibration.sigma_y == pytest.approx(SIGMA_Y, abs=4 * calibration.sigma_y_err + 2e-3)
+    assert calibration.sigma_y_err < 0.01
+    assert calibration.inputs == tuple(f"ell_{k:02d}" for k in range(14))
+
+
+def test_the_calibrated_fit_beats_the_per_sequence_estimate_on_y(sequences, calibration):
+    seqs, truth = sequences
+    err = {"estimate": [], "calibrated": []}
+    for seq, (x_ref, y_true) in zip(seqs, truth, strict=True):
+        for name, config in (("estimate", PipelineConfig()),
+                             ("calibrated", calibration.apply(PipelineConfig()))):
+            star = process(seq, config).stars[0]
+            err[name].append(star.fit.y0 - y_true)
+            if name == "calibrated":
+                assert star.extra["psf"]["mode"] == "fixed"
+                assert star.extra["psf"]["sigma_y"] == pytest.approx(calibration.sigma_y)
+                assert star.extra["misfit"]["flagged"] is False
+                # the x0 at t_ref is the true x there (t_ref the mean frame time)
+                assert star.fit.x0 == pytest.approx(x_ref + V * (star.fit.t_ref - TIMES.mean()),
+                                                    abs=0.02)
+    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in err.items()}
+    # a circular width cannot fit both axes: its y bias is several times the calibrated error
+    assert rms["calibrated"] < 0.5 * rms["estimate"], rms
+    assert rms["calibrated"] < 0.01, rms
+
+
+def test_file_round_trip_and_validation(tmp_path, calibration):
+    path = calibration.save(tmp_path / "psf.json")
+    doc = json.loads(path.read_text())
+    assert doc["format_version"] == FORMAT_VERSION and doc["model"] == "gaussian"
+    assert doc["built_from"]["n_sequences"] == 14 and doc["built_from"]["giirs_version"]
+    assert doc["built_from"]["config"]["psf"]["sigma_psf"] == 0.3
+    back = PsfCalibration.load(path)
+    assert back.sigma_y == calibration.sigma_y and back.inputs == calibration.inputs
+    applied = back.apply()
+    assert applied.psf.psf_mode == "fixed" and applied.psf.sigma_y_psf == back.sigma_y
+    for change, message in (
+        ({"format_version": 99}, "format_version must be 1"),
+        ({"model": "airy"}, "model must be one of"),
+        ({"parameters": {**doc["parameters"], "sigma_y": -0.3}}, "parameters.sigma_y"),
+        ({"parameters": {**doc["parameters"], "sigma_x": "wide"}}, "finite number"),
+        ({"built_from": {**doc["built_from"], "n_sequences": 0}}, "n_sequences"),
+    ):
+        bad = tmp_path / "bad.json"
+        bad.write_text(json.dumps({**doc, **change}))
+        with pytest.raises(PsfCalibrationError, match=message) as info:
+            PsfCalibration.load(bad)
+        assert str(bad) in str(info.value)
+    (tmp_path / "broken.json").write_text("{not json")
+    with pytest.raises(PsfCalibrationError, match="cannot read"):
+        PsfCalibration.load(tmp_path / "broken.json")
+
+
+def test_pool_widths_is_the_information_weighted_mean():
+    widths = np.array([[0.3, 0.5], [0.32, 0.3]])
+    covs = np.array([np.diag([1e-4, 1e-2]), np.diag([1e-4, 1e-4])])
+    mean, cov = pool_widths(widths, covs)
+    assert mean[0] == pytest.approx(0.31)
+    assert mean[1] == pytest.approx((0.5 / 1e-2 + 0.3 / 1e-4) / (1 / 1e-2 + 1 / 1e-4))
+    assert cov[1, 1] == pytest.approx(1 / (1 / 1e-2 + 1 / 1e-4))
+
+
+def test_calibrate_and_process_commands(tmp_path, sequences, capsys):
+    folder = tmp_path / "in"
+    folder.mkdir()
+    for seq in sequences[0][:5]:
+        write_sequence(seq, folder / f"{seq.seq_id}.npz")
+    (folder / "junk.npz").write_bytes(b"not a sequence")
+    out = tmp_path / "psf.json"
+    assert main(["calibrate", str(folder), "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "junk.npz" in err
+    cal = PsfCalibration.load(out)
+    assert cal.inputs == tuple(f"ell_{k:02d}.npz" for k in range(5))
+    assert cal.sigma_y == pytest.approx(SIGMA_Y, abs=0.03)
+    assert main(["process", str(folder / "ell_00.npz"), "--out", str(tmp_path / "res"),
+                 "--psf", str(out), "--workers", "1", "--no-progress"]) == 0
+    record = json.loads(next((tmp_path / "res").glob("*.result.json")).read_text())
+    assert record["stars"][0]["psf"]["sigma_y"] == pytest.approx(cal.sigma_y)
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"format_version": 0}))
+    assert main(["process", str(folder / "ell_00.npz"), "--out", str(tmp_path / "res2"),
+                 "--psf", str(bad)]) == 2
+    assert "format_version" in capsys.readouterr().err
+    assert main(["calibrate", "--out", str(out)]) == 2
