@@ -39,9 +39,11 @@ MIN_NOISE_SIGMA = 1e-6
 OUTLIER_OVER_MEDIAN = 4.0
 #: Frames that must be left after dropping the outliers, else none is dropped.
 MIN_FIT_FRAMES = 6
-#: A fit is flagged as a misfit of its PSF model when the chi-square of its pixel residuals has a
-#: p-value below this: one false alarm in a thousand fits with the right model and the noise
-#: right, while a 30 % wrong width gives p-values far below it (docs/psf.md).
+#: A fit is flagged as a misfit of its PSF model when its p-value is below this: one false alarm
+#: in a thousand fits with the right model and the noise right (docs/psf.md). The p-value is the
+#: Bonferroni combination 2 min(p_chi2, p_width) of the chi-square of the pixel residuals (any
+#: misfit) and, for a width held fixed, the score test of that width (a wrong width: 1 degree of
+#: freedom instead of thousands, hence the power at faint stars).
 MISFIT_P_VALUE = 1e-3
 #: Default ``PsfFitConfig.width_test_chi2``: Akaike's criterion, a parameter stays when it
 #: lowers the chi-square by more than 2. At the right 0.3 px it keeps the width fixed in 84 %
@@ -251,7 +253,10 @@ class PsfTrackFit(TrajectoryFit):
     chi2, dof : float, int
         Chi-square of the pixel residuals of the frames used, and its degrees of freedom.
     p_value : float
-        Probability of a chi-square at least this large if the model and noise are right.
+        Probability of a misfit statistic at least this large if the model and noise are right
+        (see ``MISFIT_P_VALUE``).
+    p_chi2, p_width : float
+        The two tests' own p-values (``p_width`` NaN when the width was estimated).
     psf_covariance : ndarray, shape (2, 2)
         Covariance of the estimated (sigma_x, sigma_y), pixels^2 (NaN where held); what a
         calibration over many sequences weights each fit's widths by (giirs.psf_calibration).
@@ -273,6 +278,8 @@ class PsfTrackFit(TrajectoryFit):
     p_value: float = float("nan")
     psf_covariance: np.ndarray = dataclasses.field(
         default_factory=lambda: np.full((2, 2), np.nan))
+    p_chi2: float = float("nan")
+    p_width: float = float("nan")
 
     @property
     def misfit(self) -> bool:
@@ -301,6 +308,7 @@ class PsfTrackFit(TrajectoryFit):
             "position_sigma": {k: num(v) for k, v in zip(("x0", "vx", "y0", "vy"), err,
                                                          strict=True)},
             "misfit": {"chi2": num(self.chi2), "dof": int(self.dof),
+                       "p_chi2": num(self.p_chi2), "p_width": num(self.p_width),
                        "p_value": num(self.p_value), "flagged": self.misfit,
                        "threshold": MISFIT_P_VALUE},
         }
@@ -410,7 +418,44 @@ def fit_track_psf(
             refit = _fit(held, fit[0][:4].copy(), fit[6], fixed, refit_outliers=False)
             fit = refit[:-1] + (fit[-1] + refit[-1],)
             model = held
-    return _assemble(model, fit, init.t_ref, n, config)
+    result = _assemble(model, fit, init.t_ref, n, config)
+    p_width = float("nan")
+    if model.n_psf == 0:
+        free = dataclasses.replace(config, psf_mode="estimate")
+        p_width = _width_score_p(TrackModel(region, pixels, r0, c0, times - init.t_ref, free,
+                                            noise_sigma), fit[1], fit[6],
+                                 config.shot_noise_gain)
+    p_combined = min(1.0, 2.0 * float(np.nanmin([result.p_chi2, p_width])))
+    return dataclasses.replace(result, p_width=p_width,
+                               p_value=p_combined if np.isfinite(p_width) else result.p_chi2)
+
+
+def _width_score_p(free: TrackModel, p_held: np.ndarray, frames: np.ndarray,
+                   gain: float | None) -> float:
+    """p-value of the score (Lagrange multiplier) test of a held width.
+
+    With the residuals r and the Jacobian J of the model whose width is free, both at the held
+    solution, and j the width's column projected off the others, (j^T r)^2 / (j^T V j) is
+    chi-square with one degree of freedom if the width is right; V is the pixels' noise
+    variance over the fit's (1 without a shot-noise gain).
+    """
+    free.select(frames)
+    p = free.initial(p_held[:4])
+    r, jac = free.residuals(p), free.jacobian(p)
+    traj, width = jac[:, :4], jac[:, 4]
+    try:
+        width = width - traj @ np.linalg.solve(traj.T @ traj, traj.T @ width)
+    except np.linalg.LinAlgError:
+        return float("nan")
+    var = 1.0
+    if gain:
+        _, model, _, _, u = free.residual_matrix(p)
+        star = np.clip(u[: model.shape[0], None] * model, 0.0, None).ravel()
+        var = 1.0 + star / (gain * free.noise**2)
+    denominator = float(np.sum(width * width * var))
+    if not denominator > 0:
+        return float("nan")
+    return float(chdtrc(1, float(width @ r) ** 2 / denominator))
 
 
 #: (p, p_eval, jac, success, message, chi2_frames, frames_used, nfev) of one fit.
@@ -464,6 +509,8 @@ def _assemble(model: TrackModel, fit: _Fit, t_ref: float, n: int, config: PsfFit
         # the star's own photon noise in each pixel: counts A_i P_ip over the gain
         star = np.clip(u[:n_used, None] * model.residual_matrix(p_eval)[1], 0.0, None)
         var = model.noise**2 + star / config.shot_noise_gain
+        # a residual about its pixel's temporal mean: v_i (1 - 2/n) + mean_k(v_k) / n
+        var = var * (1.0 - 2.0 / n_used) + var.mean(axis=0) / n_used
         chi2_test = float(np.sum(r * r * (model.noise**2 / var)))
     try:
         cov_all = np.linalg.inv(jac.T @ jac) * scale
@@ -485,4 +532,5 @@ def _assemble(model: TrackModel, fit: _Fit, t_ref: float, n: int, config: PsfFit
     x0, vx, y0, vy = (float(v) for v in p[:4])
     return PsfTrackFit(x0, vx, y0, vy, t_ref, cov_all[:4, :4], amp, bkg, use, chi2,
                        success, int(nfev), message, model.config.psf_mode, widths, errors,
-                       chi2_test, int(dof), float(chdtrc(dof, chi2_test)), psf_cov)
+                       chi2_test, int(dof), float(chdtrc(dof, chi2_test)), psf_cov,
+                       float(chdtrc(dof, chi2_test)))

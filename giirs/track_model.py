@@ -6,9 +6,10 @@ variable-projection residuals (per-frame energies and background offsets solved 
 each trial of the non-linear parameters), Kaufman's Jacobian, and the Gauss-Newton iterations.
 
 The non-linear parameters are the trajectory (x0, vx, y0, vy) and, when the PSF is estimated
-(``PsfFitConfig.psf_mode``), its width: ``"estimate"`` one circular width (both axes),
-``"estimate_xy"`` separate x and y widths. Widths enter as log(sigma), so that every step keeps
-them positive; their derivative is the analytic one of :func:`giirs.psf.profile_derivatives`.
+(``PsfFitConfig.psf_mode``), its width: ``"estimate"`` one width (both axes, in their
+configured ratio), ``"estimate_xy"`` separate x and y widths. Widths enter as log(sigma), so
+that every step keeps them positive; their derivative is the analytic one of
+:func:`giirs.psf.profile_derivatives`.
 A Gaussian prior on the width (``PsfFitConfig.sigma_prior_px``) enters as one more residual.
 """
 
@@ -115,9 +116,9 @@ class TrackModel:
         """PSF widths (sigma_x, sigma_y) at the parameters p, pixels."""
         if self.n_psf == 0:
             return self.sigma_fixed
-        if self.n_psf == 1:
+        if self.n_psf == 1:  # one scale of the configured shape (circular unless sigma_y_psf)
             s = float(np.exp(p[4]))
-            return s, s
+            return s, s * self.sigma_fixed[1] / self.sigma_fixed[0]
         return float(np.exp(p[4])), float(np.exp(p[5]))
 
     def select(self, frames: np.ndarray) -> None:
