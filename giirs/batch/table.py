@@ -66,6 +66,13 @@ SCHEMA = pa.schema([
     pa.field("residual_rms", pa.float64()),
     pa.field("flux", pa.float64()),
     pa.field("method", pa.string()),
+    pa.field("psf_sigma", pa.float64()),
+    pa.field("psf_sigma_y", pa.float64()),
+    pa.field("psf_sigma_err", pa.float64()),
+    pa.field("misfit", pa.bool_()),
+    pa.field("misfit_p", pa.float64()),
+    pa.field("sigma_x0", pa.float64()),
+    pa.field("sigma_y0", pa.float64()),
     pa.field("date_obs", pa.string()),
     pa.field("elapsed_ms", pa.float64()),
     pa.field("file_ms", pa.float64()),
@@ -129,8 +136,22 @@ def result_rows(file: str, name: str, result: Any, **common: Any) -> list[dict[s
                      "x0": _finite(fit.x0), "vx": _finite(fit.vx), "y0": _finite(fit.y0),
                      "vy": _finite(fit.vy), "t_ref": _finite(fit.t_ref),
                      "residual_rms": _finite(star.residual_rms), "flux": _finite(star.flux),
-                     "method": star.extra.get("method")})
+                     "method": star.extra.get("method"), **_trust_columns(star.extra)})
     return rows
+
+
+def _trust_columns(extra: dict[str, Any]) -> dict[str, Any]:
+    """The scalar columns of the record's ``psf``, ``misfit`` and ``position_sigma`` keys
+    (null when the PSF fit did not stand)."""
+    psf = extra.get("psf") or {}
+    misfit = extra.get("misfit") or {}
+    pos = extra.get("position_sigma") or {}
+    flagged = misfit.get("flagged")
+    return {"psf_sigma": _finite(psf.get("sigma")), "psf_sigma_y": _finite(psf.get("sigma_y")),
+            "psf_sigma_err": _finite(psf.get("sigma_err")),
+            "misfit": None if flagged is None else bool(flagged),
+            "misfit_p": _finite(misfit.get("p_value")), "sigma_x0": _finite(pos.get("x0")),
+            "sigma_y0": _finite(pos.get("y0"))}
 
 
 def failure_rows(file: str, status: str, reason: str, **common: Any) -> list[dict[str, Any]]:
