@@ -25,7 +25,8 @@ from giirs.robust import MAD_TO_SIGMA, median
 from giirs.track_model import PSF_MODES, TrackModel, gauss_newton, psf_parameter_count
 
 __all__ = ["LineFit", "fit_track_lsf", "PsfFitConfig", "PsfTrackFit", "fit_track_psf",
-           "FIT_ROW_MARGIN_PX", "MIN_LINE_FRAMES", "MISFIT_P_VALUE", "AIC_CHI2", "PSF_MODES"]
+           "FIT_ROW_MARGIN_PX", "MIN_LINE_FRAMES", "MISFIT_P_VALUE", "WIDTH_TEST_CHI2",
+           "PSF_MODES"]
 
 #: Fewest frames a line fit (Eq. 13-14) is made from: two points always lie on a line.
 MIN_LINE_FRAMES = 3
@@ -45,11 +46,12 @@ MIN_FIT_FRAMES = 6
 #: misfit) and, for a width held fixed, the score test of that width (a wrong width: 1 degree of
 #: freedom instead of thousands, hence the power at faint stars).
 MISFIT_P_VALUE = 1e-3
-#: Default ``PsfFitConfig.width_test_chi2``: Akaike's criterion, a parameter stays when it
-#: lowers the chi-square by more than 2. At the right 0.3 px it keeps the width fixed in 84 %
-#: of fits (no loss against the known-PSF fit); off by a sixth, the width is kept wherever it
-#: matters (docs/psf.md).
-AIC_CHI2 = 2.0
+#: Default ``PsfFitConfig.width_test_chi2``: the estimated width replaces the configured one
+#: when they differ by more than two standard errors (Wald statistic 4, between Akaike's 2 and
+#: the Bayesian criterion's ln(K) ~ 7.6). At the right 0.3 px the width stays held in 95 % of
+#: fits (the PSF-as-nuisance cost, up to 1.18x in eps_o, is not paid); a width off by a sixth
+#: is estimated wherever it matters (docs/psf.md).
+WIDTH_TEST_CHI2 = 4.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -174,7 +176,8 @@ class PsfFitConfig:
     width_test_chi2 : float or None
         The estimated width is kept only when its Wald statistic against ``sigma_psf`` (the
         chi-square it saves) exceeds this; else the fit is redone with the width held
-        (model choice, docs/psf.md). Default ``AIC_CHI2``; None keeps the estimate always.
+        (model choice, docs/psf.md). Default ``WIDTH_TEST_CHI2``; None keeps the estimate
+        always.
     shot_noise_gain : float or None
         Detector gain, electrons per count: the misfit test's noise variance of a pixel is then
         noise_sigma^2 + (star counts) / gain. None: no shot noise of the star (the simulator's
@@ -204,7 +207,7 @@ class PsfFitConfig:
     psf_mode: str = "estimate"
     sigma_y_psf: float | None = None
     sigma_prior_px: float | None = None
-    width_test_chi2: float | None = AIC_CHI2
+    width_test_chi2: float | None = WIDTH_TEST_CHI2
     shot_noise_gain: float | None = None
     exposure: float | None = None
     half_width: int = 2

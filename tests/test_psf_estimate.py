@@ -87,8 +87,8 @@ def test_estimate_is_unbiased_at_its_bound_and_its_errors_say_so():
 
 
 def test_model_choice_holds_the_width_when_the_data_do_not_ask_for_another():
-    # Right width (0.3 px), a faint star: Akaike's criterion keeps the width fixed in most
-    # fits (a Wald statistic of one degree of freedom exceeds 2 in 16 % of them); a width a
+    # Right width (0.3 px), a faint star: the two-standard-error test keeps the width fixed in
+    # most fits (a Wald statistic of one degree of freedom exceeds 4 in 5 % of them); a width a
     # third wider is estimated in every one.
     x_ref, y0, sigma_n = 15.2, 5.25, 4.0
     rng = np.random.default_rng(2)
