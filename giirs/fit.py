@@ -411,6 +411,7 @@ def fit_track_psf(
             config, fit_background=region_level_varies(region, pixels, use, noise_sigma))
     model = TrackModel(region, pixels, r0, c0, times - init.t_ref, config, noise_sigma)
     fit = _fit(model, model.initial([init.x0, init.vx, init.y0, init.vy]), use, config)
+    p_width = float("nan")
     if model.n_psf and config.width_test_chi2 is not None:
         # Keep the estimated width only if the data ask for it: the Wald statistic of the
         # width(s) against the configured ones stands for the chi-square they save (docs/psf.md)
@@ -420,10 +421,11 @@ def fit_track_psf(
             held = TrackModel(region, pixels, r0, c0, times - init.t_ref, fixed, noise_sigma)
             refit = _fit(held, fit[0][:4].copy(), fit[6], fixed, refit_outliers=False)
             fit = refit[:-1] + (fit[-1] + refit[-1],)
+            # the Wald statistic is the held width's test already (asymptotically the score's)
+            p_width = float(chdtrc(model.n_psf, z2))
             model = held
     result = _assemble(model, fit, init.t_ref, n, config)
-    p_width = float("nan")
-    if model.n_psf == 0:
+    if model.n_psf == 0 and not np.isfinite(p_width):
         free = dataclasses.replace(config, psf_mode="estimate")
         p_width = _width_score_p(TrackModel(region, pixels, r0, c0, times - init.t_ref, free,
                                             noise_sigma), fit[1], fit[6],

@@ -1,0 +1,88 @@
+"""Benchmark of the trajectory PSF fit with the PSF width estimated (issue 11).
+
+On the pipeline's own seeds (the line fit with its y phase corrected) of simulated single stars
+(M = 4, 5.5, 7 at sigma_n = 6, y phase 0.3, and the same with a 0.4 px PSF), the median time
+per star of ``fit_track_psf`` with the width held (``psf_mode="fixed"``), estimated with the
+model choice (the default), estimated always, and both widths estimated; the calls take
+turns, so a slow spell of the machine weighs on all alike. Goal printed beside: the fit with
+PSF estimation <= 2 ms per star.
+
+Run: ``python benchmarks/bench_psf_fit.py [--repeat N]``. One core, one BLAS thread.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+
+from bench_pipeline import interleaved_ms, pin_one_core  # noqa: E402 (this folder)
+
+from giirs import instrument  # noqa: E402
+from giirs.fit import PsfFitConfig, fit_track_psf  # noqa: E402
+from giirs.noise_stats import estimate_pixel_noise  # noqa: E402
+from giirs.pipeline import PipelineConfig, measure_track, psf_seed  # noqa: E402
+from giirs.simulate.subsets import SingleStarCase, simulate_single_star  # noqa: E402
+from giirs.tracks import roi_for_track  # noqa: E402
+
+#: Goal of the issue: the fit with PSF estimation, per star.
+GOAL_MS = 2.0
+CONFIGS = {
+    "fixed": PsfFitConfig(psf_mode="fixed"),
+    "estimate (default)": PsfFitConfig(),
+    "estimate, no choice": PsfFitConfig(width_test_chi2=None),
+    "estimate_xy": PsfFitConfig(psf_mode="estimate_xy", width_test_chi2=None),
+}
+
+
+def fit_calls(magnitude: float, psf_sigma: float):
+    """Each configuration's fit of one simulated star, as the pipeline seeds and cuts it."""
+    from giirs.detection import DetectionConfig, detect_stack
+
+    seq, _ = simulate_single_star(SingleStarCase(1, magnitude, 6.0, 0.3, seed=2),
+                                  psf_sigma=psf_sigma)
+    frames, times = seq.frames, seq.times
+    sigma = max(estimate_pixel_noise(frames), instrument.ROUNDING_SIGMA)
+    n_s = instrument.frame_threshold(seq.los_dec, instrument.SPOT_SIZE_PX, seq.frame_rate)
+    cands = [c for c in detect_stack(frames, times, velocity=instrument.drift_velocity(0.0),
+                                     n_s=n_s, noise_sigma=sigma,
+                                     config=DetectionConfig())[0] if c.accepted]
+    m = measure_track(frames, times, cands[0], n_s=n_s, noise_sigma=sigma,
+                      config=PipelineConfig(refine="lsf"))
+    roi = roi_for_track(*m.candidate.positions(times), frames.shape[1:])
+    cut = roi.cut(frames)
+    out = {}
+    for name, cfg in CONFIGS.items():
+        seed = psf_seed(m.lsf, cfg)
+        out[name] = (lambda cfg=cfg, seed=seed: fit_track_psf(
+            cut, times, seed, origin=roi.origin, noise_sigma=sigma, config=cfg,
+            frames_mask=m.visible, saturation=float(instrument.SATURATION_COUNTS)))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=200)
+    args = parser.parse_args(argv)
+    print(f"PSF fit per star, median of {args.repeat} calls ({pin_one_core()}), ms")
+    names = list(CONFIGS)
+    print("star".ljust(26) + "".join(n.rjust(22) for n in names))
+    worst = 0.0
+    for psf_sigma in (0.3, 0.4):
+        for magnitude in (4.0, 5.5, 7.0):
+            calls = fit_calls(magnitude, psf_sigma)
+            t = interleaved_ms(calls, args.repeat)
+            nfev = {n: calls[n]().nfev for n in names}
+            worst = max(worst, t["estimate (default)"])
+            print(f"M {magnitude:g}, PSF {psf_sigma:g} px".ljust(26)
+                  + "".join(f"{t[n]:12.2f} ({nfev[n]:2d} ev.)".rjust(22) for n in names))
+    print(f"goal: the fit with PSF estimation <= {GOAL_MS:g} ms per star: worst median "
+          f"{worst:.2f} ms -> {'met' if worst <= GOAL_MS else 'NOT met'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
