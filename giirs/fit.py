@@ -52,6 +52,11 @@ MISFIT_P_VALUE = 1e-3
 #: fits (the PSF-as-nuisance cost, up to 1.18x in eps_o, is not paid); a width off by a sixth
 #: is estimated wherever it matters (docs/psf.md).
 WIDTH_TEST_CHI2 = 4.0
+#: Default ``PsfFitConfig.halo_test_chi2``: a single-width fit whose residuals reject it
+#: (``p_chi2`` < ``MISFIT_P_VALUE``) is refitted with a core + halo; the two more parameters
+#: stay when they lower the chi-square by more than 2 ln(2000) ~ 15 (the Bayesian criterion for
+#: the ~2000 pixel values of a fit).
+HALO_TEST_CHI2 = 15.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -178,6 +183,10 @@ class PsfFitConfig:
         chi-square it saves) exceeds this; else the fit is redone with the width held
         (model choice, docs/psf.md). Default ``WIDTH_TEST_CHI2``; None keeps the estimate
         always.
+    halo_test_chi2 : float or None
+        With ``psf_mode="estimate"``: a fit the chi-square test rejects is redone with a core +
+        halo model (``"core_halo"``), kept when the chi-square drops by more than this
+        (default ``HALO_TEST_CHI2``; None: never).
     shot_noise_gain : float or None
         Detector gain, electrons per count: the misfit test's noise variance of a pixel is then
         noise_sigma^2 + (star counts) / gain. None: no shot noise of the star (the simulator's
@@ -208,6 +217,7 @@ class PsfFitConfig:
     sigma_y_psf: float | None = None
     sigma_prior_px: float | None = None
     width_test_chi2: float | None = WIDTH_TEST_CHI2
+    halo_test_chi2: float | None = HALO_TEST_CHI2
     shot_noise_gain: float | None = None
     exposure: float | None = None
     half_width: int = 2
@@ -283,6 +293,7 @@ class PsfTrackFit(TrajectoryFit):
         default_factory=lambda: np.full((2, 2), np.nan))
     p_chi2: float = float("nan")
     p_width: float = float("nan")
+    psf_halo: tuple[float, float] = (float("nan"), float("nan"))
 
     @property
     def misfit(self) -> bool:
@@ -302,8 +313,10 @@ class PsfTrackFit(TrajectoryFit):
             return float(v) if np.isfinite(v) else None
 
         err = self.position_sigma
+        halo = {} if self.psf_mode != "core_halo" else {
+            "halo_sigma": num(self.psf_halo[0]), "halo_weight": num(self.psf_halo[1])}
         return {
-            "psf": {"model": "gaussian", "mode": self.psf_mode,
+            "psf": {"model": "core_halo" if halo else "gaussian", "mode": self.psf_mode, **halo,
                     "sigma": num(self.psf_sigma[0]), "sigma_y": num(self.psf_sigma[1]),
                     "sigma_err": num(self.psf_sigma_err[0]),
                     "sigma_y_err": num(self.psf_sigma_err[1]),
@@ -412,7 +425,7 @@ def fit_track_psf(
     model = TrackModel(region, pixels, r0, c0, times - init.t_ref, config, noise_sigma)
     fit = _fit(model, model.initial([init.x0, init.vx, init.y0, init.vy]), use, config)
     p_width = float("nan")
-    if model.n_psf and config.width_test_chi2 is not None:
+    if model.n_psf and not model.halo and config.width_test_chi2 is not None:
         # Keep the estimated width only if the data ask for it: the Wald statistic of the
         # width(s) against the configured ones stands for the chi-square they save (docs/psf.md)
         z2 = _width_z2(fit, model)
@@ -425,6 +438,20 @@ def fit_track_psf(
             p_width = float(chdtrc(model.n_psf, z2))
             model = held
     result = _assemble(model, fit, init.t_ref, n, config)
+    if (config.psf_mode == "estimate" and config.halo_test_chi2 is not None
+            and result.p_chi2 < MISFIT_P_VALUE):
+        halo_config = dataclasses.replace(config, psf_mode="core_halo",
+                                          sigma_psf=float(result.psf_sigma[0]),
+                                          sigma_y_psf=None)
+        halo_model = TrackModel(region, pixels, r0, c0, times - init.t_ref, halo_config,
+                                noise_sigma)
+        halo_fit = _fit(halo_model, halo_model.initial(fit[0][:4]), fit[6], halo_config,
+                        refit_outliers=False)
+        halo = _assemble(halo_model, halo_fit, init.t_ref, n, halo_config)
+        shape = halo_model.halo_shape(halo_fit[0])
+        if (halo.success and result.chi2 - halo.chi2 > config.halo_test_chi2
+                and 0.0 < shape[1] < 1.0 and shape[0] > halo.psf_sigma[0]):
+            return dataclasses.replace(halo, nfev=halo.nfev + result.nfev, psf_halo=shape)
     if model.n_psf == 0 and not np.isfinite(p_width):
         free = dataclasses.replace(config, psf_mode="estimate")
         p_width = _width_score_p(TrackModel(region, pixels, r0, c0, times - init.t_ref, free,
@@ -528,7 +555,7 @@ def _assemble(model: TrackModel, fit: _Fit, t_ref: float, n: int, config: PsfFit
     psf_cov = np.full((2, 2), np.nan)
     if model.n_psf == 0:
         errors = (float("nan"), float("nan"))
-    elif model.n_psf == 1:
+    elif model.n_psf == 1 or model.halo:
         errors = (widths[0] * float(log_err[0]),) * 2
         psf_cov[:] = errors[0] ** 2
     else:

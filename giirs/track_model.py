@@ -24,9 +24,13 @@ from giirs.psf import profile_and_derivative, profile_derivatives
 
 __all__ = ["TrackModel", "gauss_newton", "psf_parameter_count", "PSF_MODES", "PARAM_SCALE"]
 
-#: How the fit treats the PSF width: held at ``sigma_psf``; one circular width fitted with the
-#: trajectory; separate x and y widths fitted (the y one weakly, docs/psf.md).
-PSF_MODES = ("fixed", "estimate", "estimate_xy")
+#: How the fit treats the PSF: width held at ``sigma_psf``; one circular width fitted with the
+#: trajectory; separate x and y widths fitted (the y one weakly, docs/psf.md); a core + halo of
+#: two circular Gaussians (core width, halo width, halo fraction: 3 parameters).
+PSF_MODES = ("fixed", "estimate", "estimate_xy", "core_halo")
+#: Start of the core + halo model: halo width over the core's and the halo's energy fraction
+#: (a Moffat of beta 2.5 or an obstructed Airy pattern are fitted best near 2.3-3.5 and 0.3-0.45).
+HALO_START_RATIO, HALO_START_WEIGHT = 2.5, 0.3
 #: Parameter steps below this (pixels, pixels per second, log width) end the Gauss-Newton
 #: iterations whatever the standard errors.
 MIN_STEP = 1e-6
@@ -104,18 +108,31 @@ class TrackModel:
         sy = config.sigma_y_psf if config.sigma_y_psf is not None else config.sigma_psf
         self.sigma_fixed = (float(config.sigma_psf), float(sy))
         prior = config.sigma_prior_px
-        self.prior = None if prior is None or self.n_psf == 0 else 1.0 / float(prior)
+        self.halo = config.psf_mode == "core_halo"
+        self.prior = (None if prior is None or self.n_psf == 0 or self.halo
+                      else 1.0 / float(prior))
         self._cache: tuple | None = None
 
     def initial(self, trajectory: np.ndarray) -> np.ndarray:
         """The parameter vector of a trajectory (x0, vx, y0, vy) with the configured widths."""
         log_s = np.log(self.sigma_fixed)
+        if self.halo:
+            w = HALO_START_WEIGHT
+            psf = [log_s[0], log_s[0] + np.log(HALO_START_RATIO), np.log(w / (1.0 - w))]
+            return np.concatenate([np.asarray(trajectory, float), psf])
         return np.concatenate([np.asarray(trajectory, float), log_s[: self.n_psf]])
+
+    def halo_shape(self, p: np.ndarray) -> tuple[float, float]:
+        """(halo width, halo energy fraction) of the core + halo model at p."""
+        return float(np.exp(p[5])), float(1.0 / (1.0 + np.exp(-p[6])))
 
     def widths(self, p: np.ndarray) -> tuple[float, float]:
         """PSF widths (sigma_x, sigma_y) at the parameters p, pixels."""
         if self.n_psf == 0:
             return self.sigma_fixed
+        if self.halo:  # the core's width, circular
+            s = float(np.exp(p[4]))
+            return s, s
         if self.n_psf == 1:  # one scale of the configured shape (circular unless sigma_y_psf)
             s = float(np.exp(p[4]))
             return s, s * self.sigma_fixed[1] / self.sigma_fixed[0]
@@ -139,6 +156,8 @@ class TrackModel:
         yc = (y0 + vy * self.tt)[:, None]
         smear = vx * self.config.exposure
         shape = (xc.shape[0], -1)
+        if self.halo:
+            return self._core_halo(p, xc, yc, smear, shape)
         if self.n_psf == 0:
             px, dpx = profile_and_derivative(xc, smear, self.bounds_r, sx)
             py, dpy = profile_and_derivative(yc, 0.0, self.bounds_c, sy)
@@ -153,6 +172,31 @@ class TrackModel:
             ds_x = (sx * spx[:, :, None] * py[:, None, :]).reshape(shape)
             ds_y = (sy * px[:, :, None] * spy[:, None, :]).reshape(shape)
             derivs += [ds_x + ds_y] if self.n_psf == 1 else [ds_x, ds_y]
+        if self.weight is not None:
+            model *= self.weight
+            for d in derivs:
+                d *= self.weight
+        return model, derivs
+
+    def _core_halo(self, p, xc, yc, smear, shape) -> tuple[np.ndarray, list[np.ndarray]]:
+        """Model (1 - w) P(core) + w P(halo) and its derivatives along x, y, log core width,
+        log halo width and the logit of w."""
+        s_core = float(np.exp(p[4]))
+        s_halo, w = self.halo_shape(p)
+        parts = []
+        for weight, s in ((1.0 - w, s_core), (w, s_halo)):
+            px, dpx, spx = profile_derivatives(xc, smear, self.bounds_r, s)
+            py, dpy, spy = profile_derivatives(yc, 0.0, self.bounds_c, s)
+            m = (px[:, :, None] * py[:, None, :]).reshape(shape)
+            dx = (dpx[:, :, None] * py[:, None, :]).reshape(shape)
+            dy = (px[:, :, None] * dpy[:, None, :]).reshape(shape)
+            ds = (s * (spx[:, :, None] * py[:, None, :] + px[:, :, None] * spy[:, None, :])
+                  ).reshape(shape)
+            parts.append((weight, m, dx, dy, ds))
+        (a, m1, dx1, dy1, ds1), (b, m2, dx2, dy2, ds2) = parts
+        model = a * m1 + b * m2
+        derivs = [a * dx1 + b * dx2, a * dy1 + b * dy2, a * ds1, b * ds2,
+                  (w * (1.0 - w)) * (m2 - m1)]
         if self.weight is not None:
             model *= self.weight
             for d in derivs:

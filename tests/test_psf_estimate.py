@@ -100,3 +100,21 @@ def test_model_choice_holds_the_width_when_the_data_do_not_ask_for_another():
                              for _ in range(30)]
     assert 18 <= modes[0.3].count("fixed") <= 30, modes[0.3]
     assert modes[0.4].count("estimate") == 30, modes[0.4]
+
+
+def test_core_halo_model_is_chosen_for_a_moffat_and_removes_most_of_its_y_bias():
+    from psf_render import moffat
+
+    x_ref = 14.37
+    for phase in (0.1, 0.3):
+        y0 = 5.0 + phase
+        cube = render_track(x_ref, y0, 1000.0, moffat(0.7, 2.5), n_sub=16, n_t=8) + 200.0
+        single = fit_track_psf(cube, TIMES, _seed(x_ref, y0), noise_sigma=1.0,
+                               config=PsfFitConfig(halo_test_chi2=None))
+        fit = fit_track_psf(cube, TIMES, _seed(x_ref, y0), noise_sigma=1.0)
+        assert single.psf_mode == "estimate" and single.misfit
+        assert fit.psf_mode == "core_halo"
+        assert fit.psf_sigma[0] < fit.psf_halo[0] and 0.1 < fit.psf_halo[1] < 0.6
+        assert abs(fit.y0 - y0) < 0.003 and abs(fit.y0 - y0) < 0.25 * abs(single.y0 - y0)
+        assert fit.chi2 < 0.1 * single.chi2
+        assert fit.trust_record()["psf"]["model"] == "core_halo"
