@@ -45,6 +45,10 @@ LM_FTOL, LM_XTOL = 1e-6, 1e-7
 #: Largest change of log(width) in one Gauss-Newton step: a faint star's first step may point
 #: far off, and a factor 1.5 per step still reaches any plausible width in two or three.
 MAX_LOG_SIGMA_STEP = 0.4
+#: Range of the fitted widths, pixels: a faint star's y width, weakly tied (docs/psf.md), may
+#: otherwise run to zero or infinity; the profiles need 0 < sigma < inf.
+SIGMA_LIMITS_PX = (0.03, 5.0)
+_LOG_LIMITS = np.log(SIGMA_LIMITS_PX)
 #: Parameter scales (x0, vx, y0, vy, log widths) of the optimiser: pixels, pixels per second.
 PARAM_SCALE = np.array([0.1, 0.05, 0.1, 0.05, 0.1, 0.1])
 
@@ -124,19 +128,21 @@ class TrackModel:
 
     def halo_shape(self, p: np.ndarray) -> tuple[float, float]:
         """(halo width, halo energy fraction) of the core + halo model at p."""
-        return float(np.exp(p[5])), float(1.0 / (1.0 + np.exp(-p[6])))
+        return (float(np.exp(np.clip(p[5], *_LOG_LIMITS))),
+                float(1.0 / (1.0 + np.exp(-p[6]))))
 
     def widths(self, p: np.ndarray) -> tuple[float, float]:
         """PSF widths (sigma_x, sigma_y) at the parameters p, pixels."""
         if self.n_psf == 0:
             return self.sigma_fixed
+        logs = np.clip(p[4:6], *_LOG_LIMITS)
         if self.halo:  # the core's width, circular
-            s = float(np.exp(p[4]))
+            s = float(np.exp(logs[0]))
             return s, s
         if self.n_psf == 1:  # one scale of the configured shape (circular unless sigma_y_psf)
-            s = float(np.exp(p[4]))
+            s = float(np.exp(logs[0]))
             return s, s * self.sigma_fixed[1] / self.sigma_fixed[0]
-        return float(np.exp(p[4])), float(np.exp(p[5]))
+        return float(np.exp(logs[0])), float(np.exp(logs[1]))
 
     def select(self, frames: np.ndarray) -> None:
         self.frames = frames
@@ -181,7 +187,7 @@ class TrackModel:
     def _core_halo(self, p, xc, yc, smear, shape) -> tuple[np.ndarray, list[np.ndarray]]:
         """Model (1 - w) P(core) + w P(halo) and its derivatives along x, y, log core width,
         log halo width and the logit of w."""
-        s_core = float(np.exp(p[4]))
+        s_core = self.widths(p)[0]
         s_halo, w = self.halo_shape(p)
         parts = []
         for weight, s in ((1.0 - w, s_core), (w, s_halo)):
