@@ -15,11 +15,11 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.special import chdtrc
+from scipy.special import chdtrc, fdtrc
 
 from giirs import instrument
 from giirs.geometry import pixel_index
-from giirs.noise_stats import region_level_varies
+from giirs.noise_stats import difference_noise, region_level_varies
 from giirs.result import TrajectoryFit
 from giirs.robust import MAD_TO_SIGMA, median
 from giirs.track_model import PSF_MODES, TrackModel, gauss_newton, psf_parameter_count
@@ -52,6 +52,13 @@ MISFIT_P_VALUE = 1e-3
 #: fits (the PSF-as-nuisance cost, up to 1.18x in eps_o, is not paid); a width off by a sixth
 #: is estimated wherever it matters (docs/psf.md).
 WIDTH_TEST_CHI2 = 4.0
+#: The misfit tests take the noise from the frame differences of the pixels within this many
+#: pixels around the fitted region (the pipeline's region of interest: no light of the spot),
+#: so that a noise that varies over the detector (stray light's photon noise) is the local one.
+LOCAL_NOISE_MARGIN_PX = 5
+#: Fewest such differences for the local noise (its variance then to 4.5 %, and the tests
+#: F-tests with that many degrees of freedom); with fewer, ``noise_sigma`` stands.
+MIN_LOCAL_NOISE_VALUES = 1000
 #: Default ``PsfFitConfig.halo_test_chi2``: a single-width fit whose residuals reject it
 #: (``p_chi2`` < ``MISFIT_P_VALUE``) is refitted with a core + halo; the two more parameters
 #: stay when they lower the chi-square by more than 2 ln(2000) ~ 15 (the Bayesian criterion for
@@ -422,6 +429,7 @@ def fit_track_psf(
     if config.fit_background == "auto":
         config = dataclasses.replace(
             config, fit_background=region_level_varies(region, pixels, use, noise_sigma))
+    pval = _noise_test(cube, origin, (r0, r1, c0, c1), use, noise_sigma)
     model = TrackModel(region, pixels, r0, c0, times - init.t_ref, config, noise_sigma)
     fit = _fit(model, model.initial([init.x0, init.vx, init.y0, init.vy]), use, config)
     p_width = float("nan")
@@ -435,9 +443,9 @@ def fit_track_psf(
             refit = _fit(held, fit[0][:4].copy(), fit[6], fixed, refit_outliers=False)
             fit = refit[:-1] + (fit[-1] + refit[-1],)
             # the Wald statistic is the held width's test already (asymptotically the score's)
-            p_width = float(chdtrc(model.n_psf, z2))
+            p_width = pval(z2, model.n_psf)
             model = held
-    result = _assemble(model, fit, init.t_ref, n, config)
+    result = _assemble(model, fit, init.t_ref, n, config, pval)
     if (config.psf_mode == "estimate" and config.halo_test_chi2 is not None
             and result.p_chi2 < MISFIT_P_VALUE):
         halo_config = dataclasses.replace(config, psf_mode="core_halo",
@@ -447,24 +455,46 @@ def fit_track_psf(
                                 noise_sigma)
         halo_fit = _fit(halo_model, halo_model.initial(fit[0][:4]), fit[6], halo_config,
                         refit_outliers=False)
-        halo = _assemble(halo_model, halo_fit, init.t_ref, n, halo_config)
+        halo = _assemble(halo_model, halo_fit, init.t_ref, n, halo_config, pval)
         shape = halo_model.halo_shape(halo_fit[0])
         if (halo.success and result.chi2 - halo.chi2 > config.halo_test_chi2
                 and 0.0 < shape[1] < 1.0 and shape[0] > halo.psf_sigma[0]):
             return dataclasses.replace(halo, nfev=halo.nfev + result.nfev, psf_halo=shape)
     if model.n_psf == 0 and not np.isfinite(p_width):
         free = dataclasses.replace(config, psf_mode="estimate")
-        p_width = _width_score_p(TrackModel(region, pixels, r0, c0, times - init.t_ref, free,
-                                            noise_sigma), fit[1], fit[6],
-                                 config.shot_noise_gain)
+        p_width = pval(_width_score(TrackModel(region, pixels, r0, c0, times - init.t_ref, free,
+                                               noise_sigma), fit[1], fit[6],
+                                    config.shot_noise_gain), 1)
     p_combined = min(1.0, 2.0 * float(np.nanmin([result.p_chi2, p_width])))
     return dataclasses.replace(result, p_width=p_width,
                                p_value=p_combined if np.isfinite(p_width) else result.p_chi2)
 
 
-def _width_score_p(free: TrackModel, p_held: np.ndarray, frames: np.ndarray,
-                   gain: float | None) -> float:
-    """p-value of the score (Lagrange multiplier) test of a held width.
+def _noise_test(cube: np.ndarray, origin: tuple[int, int], box: tuple[int, int, int, int],
+                frames: np.ndarray, noise_sigma: float):
+    """The misfit tests' p-value of a statistic (in units of ``noise_sigma``^2) and its
+    degrees of freedom: an F-test against the local noise of the pixels around the fitted
+    region (``LOCAL_NOISE_MARGIN_PX``) when there are enough of them, else chi-square."""
+    r0, r1, c0, c1 = (v - o for v, o in zip(box, (origin[0], origin[0], origin[1], origin[1]),
+                                            strict=True))
+    m = LOCAL_NOISE_MARGIN_PX
+    a0, b0 = max(r0 - m, 0), max(c0 - m, 0)
+    around = cube[:, a0 : min(r1 + m, cube.shape[1]), b0 : min(c1 + m, cube.shape[2])]
+    outside = np.ones(around.shape[1:], bool)
+    outside[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] = False
+    values = around[:, outside][np.flatnonzero(frames)].astype(np.float32)  # no uint wrap
+    sigma, n_values = (difference_noise(values[1:] - values[:-1], sample_step=1)
+                       if values.shape[0] > 1 and values.shape[1] else (0.0, 0))
+    if n_values < MIN_LOCAL_NOISE_VALUES:
+        return lambda stat, dof: float(chdtrc(dof, stat))
+    # rounding alone leaves 1/sqrt(12) count (constant pixels differ by nothing)
+    ratio = noise_sigma**2 / max(sigma**2, instrument.ROUNDING_VARIANCE)
+    return lambda stat, dof: float(fdtrc(dof, n_values, stat * ratio / dof))
+
+
+def _width_score(free: TrackModel, p_held: np.ndarray, frames: np.ndarray,
+                 gain: float | None) -> float:
+    """Score (Lagrange multiplier) statistic of a held width.
 
     With the residuals r and the Jacobian J of the model whose width is free, both at the held
     solution, and j the width's column projected off the others, (j^T r)^2 / (j^T V j) is
@@ -487,7 +517,7 @@ def _width_score_p(free: TrackModel, p_held: np.ndarray, frames: np.ndarray,
     denominator = float(np.sum(width * width * var))
     if not denominator > 0:
         return float("nan")
-    return float(chdtrc(1, float(width @ r) ** 2 / denominator))
+    return float(width @ r) ** 2 / denominator
 
 
 #: (p, p_eval, jac, success, message, chi2_frames, frames_used, nfev) of one fit.
@@ -523,8 +553,8 @@ def _width_z2(fit: _Fit, model: TrackModel) -> float:
         return float("inf")
 
 
-def _assemble(model: TrackModel, fit: _Fit, t_ref: float, n: int, config: PsfFitConfig
-              ) -> PsfTrackFit:
+def _assemble(model: TrackModel, fit: _Fit, t_ref: float, n: int, config: PsfFitConfig,
+              pval) -> PsfTrackFit:
     p, p_eval, jac, success, message, chi2, use, nfev = fit
     r, _, _, _, u = model.residual_matrix(p_eval)
     n_used = int(use.sum())
@@ -564,5 +594,5 @@ def _assemble(model: TrackModel, fit: _Fit, t_ref: float, n: int, config: PsfFit
     x0, vx, y0, vy = (float(v) for v in p[:4])
     return PsfTrackFit(x0, vx, y0, vy, t_ref, cov_all[:4, :4], amp, bkg, use, chi2,
                        success, int(nfev), message, model.config.psf_mode, widths, errors,
-                       chi2_test, int(dof), float(chdtrc(dof, chi2_test)), psf_cov,
-                       float(chdtrc(dof, chi2_test)))
+                       chi2_test, int(dof), pval(chi2_test, dof), psf_cov,
+                       pval(chi2_test, dof))

@@ -34,7 +34,7 @@ import numpy as np
 from giirs import instrument
 from giirs.robust import mad_sigma, median, row_medians
 
-__all__ = ["estimate_pixel_noise", "temporal_noise_sigma", "sky_level_varies",
+__all__ = ["estimate_pixel_noise", "temporal_noise_sigma", "difference_noise", "sky_level_varies",
            "region_level_varies"]
 
 #: Sky-level test: values beyond this many noise sigmas from the sky level (stars, impulse
@@ -107,12 +107,35 @@ def temporal_noise_sigma(frames: np.ndarray, pairs: int = 2) -> float:
     lo = max(n // 2 - pairs, 0)
     hi = min(lo + pairs + 1, n)
     diff = np.subtract(frames[lo + 1 : hi], frames[lo : hi - 1], dtype=np.float32)
-    diff = diff.reshape(diff.shape[0], -1)
+    return difference_noise(diff.reshape(diff.shape[0], -1))[0]
+
+
+def difference_noise(diff: np.ndarray, sample_step: int = 7) -> tuple[float, int]:
+    """Noise sigma from differences of frame pairs, and how many values it rests on.
+
+    Parameters
+    ----------
+    diff : ndarray, shape (pairs, K)
+        Differences I_a - I_b of the same K pixels in each pair of frames.
+    sample_step : int
+        The level and robust scale of each difference are taken from every ``sample_step``-th
+        value.
+
+    Returns
+    -------
+    sigma : float
+        sqrt(clipped mean square / 2), counts (0 without values).
+    n : int
+        The differences kept.
+    """
+    diff = np.array(diff, dtype=np.float32)
     # the level of each difference from a sample (a changing sky), then the robust scale
-    diff -= np.median(diff[:, ::7], axis=1, keepdims=True)
-    scale = max(mad_sigma(diff[:, ::7]), 0.5)  # integer differences: the MAD may be 0
+    diff -= np.median(diff[:, ::sample_step], axis=1, keepdims=True)
+    scale = max(mad_sigma(diff[:, ::sample_step]), 0.5)  # integer differences: MAD may be 0
     kept = diff[np.abs(diff) <= NOISE_CLIP_SIGMA * scale]
-    return float(np.sqrt(np.mean(kept.astype(np.float64) ** 2) / 2.0)) if kept.size else 0.0
+    if not kept.size:
+        return 0.0, 0
+    return float(np.sqrt(np.mean(kept.astype(np.float64) ** 2) / 2.0)), int(kept.size)
 
 
 def sky_level_varies(frames: np.ndarray, noise_sigma: float, step: int = 8) -> bool:
