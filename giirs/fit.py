@@ -194,6 +194,9 @@ class PsfFitConfig:
         With ``psf_mode="estimate"``: a fit the chi-square test rejects is redone with a core +
         halo model (``"core_halo"``), kept when the chi-square drops by more than this
         (default ``HALO_TEST_CHI2``; None: never).
+    halo_sigma_px, halo_weight : float or None, float
+        A halo held with the width (``psf_mode="fixed"``, from a core + halo calibration): the
+        PSF is (1 - halo_weight) G(sigma_psf) + halo_weight G(halo_sigma_px).
     shot_noise_gain : float or None
         Detector gain, electrons per count: the misfit test's noise variance of a pixel is then
         noise_sigma^2 + (star counts) / gain. None: no shot noise of the star (the simulator's
@@ -225,6 +228,8 @@ class PsfFitConfig:
     sigma_prior_px: float | None = None
     width_test_chi2: float | None = WIDTH_TEST_CHI2
     halo_test_chi2: float | None = HALO_TEST_CHI2
+    halo_sigma_px: float | None = None
+    halo_weight: float = 0.0
     shot_noise_gain: float | None = None
     exposure: float | None = None
     half_width: int = 2
@@ -277,6 +282,11 @@ class PsfTrackFit(TrajectoryFit):
         (see ``MISFIT_P_VALUE``).
     p_chi2, p_width : float
         The two tests' own p-values (``p_width`` NaN when the width was estimated).
+    psf_halo : (float, float)
+        Halo width (px) and energy fraction of a core + halo PSF (NaN for a Gaussian).
+    halo_shape : (ndarray, ndarray) or None
+        A fitted core + halo's (log core width, log halo width, logit fraction) and their
+        covariance, what a calibration pools (giirs.psf_calibration).
     psf_covariance : ndarray, shape (2, 2)
         Covariance of the estimated (sigma_x, sigma_y), pixels^2 (NaN where held); what a
         calibration over many sequences weights each fit's widths by (giirs.psf_calibration).
@@ -301,6 +311,7 @@ class PsfTrackFit(TrajectoryFit):
     p_chi2: float = float("nan")
     p_width: float = float("nan")
     psf_halo: tuple[float, float] = (float("nan"), float("nan"))
+    halo_shape: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def misfit(self) -> bool:
@@ -320,8 +331,11 @@ class PsfTrackFit(TrajectoryFit):
             return float(v) if np.isfinite(v) else None
 
         err = self.position_sigma
-        halo = {} if self.psf_mode != "core_halo" else {
+        halo = {} if not np.isfinite(self.psf_halo[0]) else {
             "halo_sigma": num(self.psf_halo[0]), "halo_weight": num(self.psf_halo[1])}
+        if self.halo_shape is not None:
+            halo["shape"] = {"params": [num(v) for v in self.halo_shape[0]],
+                             "covariance": [[num(v) for v in row] for row in self.halo_shape[1]]}
         return {
             "psf": {"model": "core_halo" if halo else "gaussian", "mode": self.psf_mode, **halo,
                     "sigma": num(self.psf_sigma[0]), "sigma_y": num(self.psf_sigma[1]),
@@ -459,8 +473,8 @@ def fit_track_psf(
         shape = halo_model.halo_shape(halo_fit[0])
         if (halo.success and result.chi2 - halo.chi2 > config.halo_test_chi2
                 and 0.0 < shape[1] < 1.0 and shape[0] > halo.psf_sigma[0]):
-            return dataclasses.replace(halo, nfev=halo.nfev + result.nfev, psf_halo=shape)
-    if model.n_psf == 0 and not np.isfinite(p_width):
+            return dataclasses.replace(halo, nfev=halo.nfev + result.nfev)
+    if model.n_psf == 0 and model.held_halo is None and not np.isfinite(p_width):
         free = dataclasses.replace(config, psf_mode="estimate")
         p_width = pval(_width_score(TrackModel(region, pixels, r0, c0, times - init.t_ref, free,
                                                noise_sigma), fit[1], fit[6],
@@ -592,7 +606,12 @@ def _assemble(model: TrackModel, fit: _Fit, t_ref: float, n: int, config: PsfFit
         errors = (widths[0] * float(log_err[0]), widths[1] * float(log_err[1]))
         psf_cov = cov_all[4:, 4:] * np.outer(widths, widths)
     x0, vx, y0, vy = (float(v) for v in p[:4])
+    halo = model.held_halo if model.held_halo is not None else (float("nan"), float("nan"))
+    shape = None
+    if model.halo:
+        halo = model.halo_shape(p)
+        shape = (np.array(p[4:7], float), cov_all[4:7, 4:7].copy())
     return PsfTrackFit(x0, vx, y0, vy, t_ref, cov_all[:4, :4], amp, bkg, use, chi2,
                        success, int(nfev), message, model.config.psf_mode, widths, errors,
                        chi2_test, int(dof), pval(chi2_test, dof), psf_cov,
-                       pval(chi2_test, dof))
+                       pval(chi2_test, dof), psf_halo=halo, halo_shape=shape)

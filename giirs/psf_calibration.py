@@ -11,8 +11,11 @@ with their covariance, and the information-weighted mean over all of them,
 
 is the pooled estimate (one Gauss-Newton step of the joint maximum likelihood in which the
 widths are common and every trajectory its own): the effective PSF of the instrument, in the
-sense of Anderson & King (PASP 112, 2000) restricted to the pixel-integrated, smeared Gaussian
-family of ``giirs.psf``. Fits that did not stand (no PSF fit, non-finite widths, a singular
+sense of Anderson & King (PASP 112, 2000) restricted to a parametric family. Two families are
+fitted to every sequence, the Gaussian with x and y widths and the circular core + halo
+(``psf_mode="core_halo"``: core width, halo width, halo fraction, pooled in log / logit); the
+core + halo is taken when its fits save more than ``HALO_CHI2_PER_SEQUENCE`` of chi-square per
+sequence on average. Fits that did not stand (no PSF fit, non-finite widths, a singular
 covariance) are left out. The PSF fit of ``giirs process --psf FILE`` then holds these widths.
 
 The file is JSON with ``format_version``, the model and its parameters, and what it was built
@@ -38,8 +41,12 @@ __all__ = ["FORMAT_VERSION", "PsfCalibration", "PsfCalibrationError", "build_cal
 
 #: Version of the calibration file format; :meth:`PsfCalibration.load` refuses others.
 FORMAT_VERSION = 1
-#: Models a calibration file may name.
-MODELS = ("gaussian",)
+#: Models a calibration file may name: x and y Gaussian widths; a circular core + halo.
+MODELS = ("gaussian", "core_halo")
+#: The core + halo is the calibrated model when its fits lower the chi-square below the
+#: Gaussian fits' by more than this per sequence on average: the Bayesian criterion, ln(2000),
+#: of its one more parameter in each sequence's ~2000 pixel values.
+HALO_CHI2_PER_SEQUENCE = 7.6
 #: Fewest usable fits a calibration is built from: fewer cannot cover the y phases.
 MIN_SEQUENCES = 3
 #: Plausible PSF widths, pixels: beyond them the file is taken as corrupt, not as a PSF.
@@ -70,7 +77,10 @@ class PsfCalibration:
     config : dict
         The pipeline configuration of the per-sequence fits (``PipelineConfig.to_dict()``).
     model : str
-        ``"gaussian"``: a pixel-integrated Gaussian, smeared along x by the drift.
+        ``"gaussian"``: a pixel-integrated Gaussian, smeared along x by the drift;
+        ``"core_halo"``: (1 - w) G(sigma_x) + w G(halo_sigma), circular (sigma_y = sigma_x).
+    halo_sigma, halo_weight : float
+        The core + halo's halo width (px) and energy fraction (NaN, 0 for a Gaussian).
     """
 
     sigma_x: float
@@ -83,6 +93,8 @@ class PsfCalibration:
     giirs_version: str = ""
     config: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     model: str = "gaussian"
+    halo_sigma: float = float("nan")
+    halo_weight: float = 0.0
 
     def apply(self, config: Any = None) -> Any:
         """The pipeline configuration (default ``PipelineConfig()``) with this PSF held in the
@@ -91,8 +103,11 @@ class PsfCalibration:
         from giirs.pipeline import PipelineConfig
 
         config = PipelineConfig() if config is None else config
+        halo = self.model == "core_halo"
         psf = dataclasses.replace(config.psf, psf_mode="fixed", sigma_psf=self.sigma_x,
-                                  sigma_y_psf=self.sigma_y)
+                                  sigma_y_psf=self.sigma_y,
+                                  halo_sigma_px=self.halo_sigma if halo else None,
+                                  halo_weight=self.halo_weight if halo else 0.0)
         return dataclasses.replace(config, psf=psf)
 
     def to_dict(self) -> dict[str, Any]:
@@ -100,7 +115,9 @@ class PsfCalibration:
             "format_version": FORMAT_VERSION,
             "model": self.model,
             "parameters": {"sigma_x": self.sigma_x, "sigma_y": self.sigma_y,
-                           "sigma_x_err": self.sigma_x_err, "sigma_y_err": self.sigma_y_err},
+                           "sigma_x_err": self.sigma_x_err, "sigma_y_err": self.sigma_y_err,
+                           **({"halo_sigma": self.halo_sigma, "halo_weight": self.halo_weight}
+                              if self.model == "core_halo" else {})},
             "built_from": {"n_sequences": self.n_sequences, "inputs": list(self.inputs),
                            "created": self.created, "giirs_version": self.giirs_version,
                            "config": dict(self.config)},
@@ -152,11 +169,14 @@ class PsfCalibration:
         config = built.get("config", {})
         if not isinstance(config, Mapping):
             raise fail("built_from.config must be an object")
+        halo = doc["model"] == "core_halo"
         return cls(number("sigma_x", *SIGMA_RANGE_PX), number("sigma_y", *SIGMA_RANGE_PX),
                    number("sigma_x_err", 0.0, SIGMA_RANGE_PX[1]),
                    number("sigma_y_err", 0.0, SIGMA_RANGE_PX[1]), n, tuple(inputs),
                    str(built.get("created", "")), str(built.get("giirs_version", "")),
-                   dict(config), str(doc["model"]))
+                   dict(config), str(doc["model"]),
+                   number("halo_sigma", *SIGMA_RANGE_PX) if halo else float("nan"),
+                   number("halo_weight", 1e-6, 1.0 - 1e-6) if halo else 0.0)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> PsfCalibration:
@@ -220,8 +240,10 @@ def build_calibration(sequences: Iterable[Any], config: Any = None, *,
     sequences : iterable of giirs.sequence.Sequence
         The sequences of a day or a month (any stars, any y phases).
     config : PipelineConfig, optional
-        The pipeline (default ``PipelineConfig()``); its PSF fit is run with both widths free
-        (``psf_mode="estimate_xy"``, no model choice) and every star it fitted is pooled.
+        The pipeline (default ``PipelineConfig()``); its PSF fit is run twice on every
+        sequence, with both Gaussian widths free (``psf_mode="estimate_xy"``) and as a core +
+        halo (``"core_halo"``), and every star it fitted is pooled; the core + halo is the model
+        when it lowers the chi-square by ``HALO_CHI2_PER_SEQUENCE`` per sequence on average.
     names : iterable of str, optional
         What to record as the inputs (default the SEQIDs).
 
@@ -238,23 +260,60 @@ def build_calibration(sequences: Iterable[Any], config: Any = None, *,
     from giirs.pipeline import PipelineConfig, process
 
     config = PipelineConfig() if config is None else config
-    fit_config = dataclasses.replace(config, psf=dataclasses.replace(
-        config.psf, psf_mode="estimate_xy", width_test_chi2=None, sigma_y_psf=None))
+
+    def variant(mode: str) -> Any:
+        return dataclasses.replace(config, psf=dataclasses.replace(
+            config.psf, psf_mode=mode, width_test_chi2=None, halo_test_chi2=None,
+            sigma_y_psf=None, halo_sigma_px=None, halo_weight=0.0))
+
+    gauss_config, halo_config = variant("estimate_xy"), variant("core_halo")
     widths, covs, seen = [], [], []
+    shapes, shape_covs, chi2_saved = [], [], []
     for seq in sequences:
         seen.append(seq.seq_id)
-        result = process(seq, fit_config)
-        for star in result.stars:
+        gauss = process(seq, gauss_config).stars
+        halo = process(seq, halo_config).stars
+        for star in gauss:
             got = _usable(star)
             if got is not None:
                 widths.append(got[0])
                 covs.append(got[1])
+        for g, h in zip(gauss, halo, strict=False):
+            got = _usable_halo(h)
+            if got is not None and g.extra.get("misfit") and h.extra.get("misfit"):
+                shapes.append(got[0])
+                shape_covs.append(got[1])
+                chi2_saved.append(g.extra["misfit"]["chi2"] - h.extra["misfit"]["chi2"])
     if len(widths) < MIN_SEQUENCES:
         raise ValueError(f"a PSF calibration needs at least {MIN_SEQUENCES} fitted stars, "
                          f"got {len(widths)} from {len(seen)} sequences")
     mean, cov = pool_widths(np.array(widths), np.array(covs))
     created = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+    common = dict(inputs=tuple(names) if names is not None else tuple(seen), created=created,
+                  giirs_version=__version__, config=config.to_dict())
+    if len(shapes) >= MIN_SEQUENCES and np.mean(chi2_saved) > HALO_CHI2_PER_SEQUENCE:
+        # pooled in the fit's own parameters (log widths, logit fraction), where each fit's
+        # covariance is nearest to Gaussian
+        theta, tcov = pool_widths(np.array(shapes), np.array(shape_covs))
+        core, halo_s = float(np.exp(theta[0])), float(np.exp(theta[1]))
+        w = float(1.0 / (1.0 + np.exp(-theta[2])))
+        core_err = core * float(np.sqrt(tcov[0, 0]))
+        return PsfCalibration(core, core, core_err, core_err, len(shapes), model="core_halo",
+                              halo_sigma=halo_s, halo_weight=w, **common)
     return PsfCalibration(float(mean[0]), float(mean[1]), float(np.sqrt(cov[0, 0])),
-                          float(np.sqrt(cov[1, 1])), len(widths),
-                          tuple(names) if names is not None else tuple(seen), created,
-                          __version__, config.to_dict())
+                          float(np.sqrt(cov[1, 1])), len(widths), **common)
+
+
+def _usable_halo(star: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    shape = (star.extra.get("psf") or {}).get("shape")
+    if not shape:
+        return None
+    try:
+        t = np.array(shape["params"], float)
+        c = np.array(shape["covariance"], float)
+    except (KeyError, TypeError, ValueError):
+        return None
+    if not (t.shape == (3,) and c.shape == (3, 3) and np.all(np.isfinite(t))
+            and np.all(np.isfinite(c)) and np.all(np.linalg.eigvalsh(c) > 0)):
+        return None
+    return t, c

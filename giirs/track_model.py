@@ -113,6 +113,10 @@ class TrackModel:
         self.sigma_fixed = (float(config.sigma_psf), float(sy))
         prior = config.sigma_prior_px
         self.halo = config.psf_mode == "core_halo"
+        # a core + halo held at calibrated values (psf_mode "fixed" with a halo)
+        self.held_halo = (None if self.n_psf or config.halo_sigma_px is None
+                          or not config.halo_weight > 0
+                          else (float(config.halo_sigma_px), float(config.halo_weight)))
         self.prior = (None if prior is None or self.n_psf == 0 or self.halo
                       else 1.0 / float(prior))
         self._cache: tuple | None = None
@@ -163,7 +167,10 @@ class TrackModel:
         smear = vx * self.config.exposure
         shape = (xc.shape[0], -1)
         if self.halo:
-            return self._core_halo(p, xc, yc, smear, shape)
+            return self._core_halo(xc, yc, smear, shape, sx, *self.halo_shape(p))
+        if self.held_halo is not None:
+            model, derivs = self._core_halo(xc, yc, smear, shape, sx, *self.held_halo)
+            return model, derivs[:2]
         if self.n_psf == 0:
             px, dpx = profile_and_derivative(xc, smear, self.bounds_r, sx)
             py, dpy = profile_and_derivative(yc, 0.0, self.bounds_c, sy)
@@ -184,11 +191,10 @@ class TrackModel:
                 d *= self.weight
         return model, derivs
 
-    def _core_halo(self, p, xc, yc, smear, shape) -> tuple[np.ndarray, list[np.ndarray]]:
+    def _core_halo(self, xc, yc, smear, shape, s_core: float, s_halo: float, w: float
+                   ) -> tuple[np.ndarray, list[np.ndarray]]:
         """Model (1 - w) P(core) + w P(halo) and its derivatives along x, y, log core width,
         log halo width and the logit of w."""
-        s_core = self.widths(p)[0]
-        s_halo, w = self.halo_shape(p)
         parts = []
         for weight, s in ((1.0 - w, s_core), (w, s_halo)):
             px, dpx, spx = profile_derivatives(xc, smear, self.bounds_r, s)

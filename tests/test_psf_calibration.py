@@ -30,16 +30,16 @@ ENERGY = float(instrument.star_energy(5.0))
 X_AT_REF = 120.0
 
 
-def _sequences(n, sigma_n=3.0, seed=0):
+def _sequences(n, sigma_n=3.0, seed=0, density=None):
     """Full-size sequences (24, 256, 330) with the star's rendered stamp pasted in."""
+    density = gaussian(SIGMA_X, SIGMA_Y) if density is None else density
     rng = np.random.default_rng(seed)
     bg = 200.0 + 3.0 * rng.standard_normal((256, 330))
     out, truth = [], []
     for k in range(n):
         y_phase = (k + rng.uniform()) / n - 0.5
         x_local, y_local = 14.0 + rng.uniform(), 5.0 + y_phase
-        stamp = render_track(x_local, y_local, ENERGY, gaussian(SIGMA_X, SIGMA_Y), n_sub=10,
-                             n_t=6)
+        stamp = render_track(x_local, y_local, ENERGY, density, n_sub=10, n_t=6)
         frames = np.broadcast_to(bg, (24, 256, 330)).copy()
         r0, c0 = int(X_AT_REF) - 14, 160
         frames[:, r0:r0 + SHAPE[0], c0:c0 + SHAPE[1]] += stamp
@@ -62,6 +62,7 @@ def calibration(sequences):
 
 
 def test_pooled_widths_recover_an_elliptical_psf_without_truth(calibration):
+    assert calibration.model == "gaussian"  # the core + halo does not pay for itself here
     assert calibration.n_sequences == 14
     assert calibration.sigma_x == pytest.approx(SIGMA_X, abs=4 * calibration.sigma_x_err + 2e-3)
     assert calibration.sigma_y == pytest.approx(SIGMA_Y, abs=4 * calibration.sigma_y_err + 2e-3)
@@ -149,3 +150,23 @@ def test_calibrate_and_process_commands(tmp_path, sequences, capsys):
                  "--psf", str(bad)]) == 2
     assert "format_version" in capsys.readouterr().err
     assert main(["calibrate", "--out", str(out)]) == 2
+
+
+def test_a_moffat_is_calibrated_as_core_and_halo_and_its_y_bias_goes():
+    from psf_render import moffat
+
+    # sigma_n 6: too noisy for one sequence to afford a core + halo of its own, so the
+    # per-sequence estimate keeps one width and its y bias (a sine of the phase, ~0.025 px)
+    seqs, truth = _sequences(10, sigma_n=6.0, density=moffat(0.7, 2.5), seed=3)
+    cal = build_calibration(seqs)
+    assert cal.model == "core_halo"
+    assert cal.sigma_x < cal.halo_sigma and 0.1 < cal.halo_weight < 0.6
+    err = {"estimate": [], "calibrated": []}
+    for seq, (_, y_true) in zip(seqs, truth, strict=True):
+        for name, config in (("estimate", PipelineConfig()),
+                             ("calibrated", cal.apply(PipelineConfig()))):
+            err[name].append(process(seq, config).stars[0].fit.y0 - y_true)
+    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in err.items()}
+    assert rms["calibrated"] < 0.4 * rms["estimate"], rms
+    doc = cal.to_dict()
+    assert doc["model"] == "core_halo" and "halo_weight" in doc["parameters"]
