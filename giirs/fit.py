@@ -467,13 +467,17 @@ def fit_track_psf(
                                           sigma_y_psf=None)
         halo_model = TrackModel(region, pixels, r0, c0, times - init.t_ref, halo_config,
                                 noise_sigma)
-        halo_fit = _fit(halo_model, halo_model.initial(fit[0][:4]), fit[6], halo_config,
-                        refit_outliers=False)
-        halo = _assemble(halo_model, halo_fit, init.t_ref, n, halo_config, pval)
-        shape = halo_model.halo_shape(halo_fit[0])
-        if (halo.success and result.chi2 - halo.chi2 > config.halo_test_chi2
-                and 0.0 < shape[1] < 1.0 and shape[0] > halo.psf_sigma[0]):
-            return dataclasses.replace(halo, nfev=halo.nfev + result.nfev)
+        try:
+            halo_fit = _fit(halo_model, halo_model.initial(fit[0][:4]), fit[6], halo_config,
+                            refit_outliers=False)
+            halo = _assemble(halo_model, halo_fit, init.t_ref, n, halo_config, pval)
+        except (ValueError, np.linalg.LinAlgError):  # the single width's fit stands
+            halo = None
+        if halo is not None:
+            shape = halo.psf_halo
+            if (halo.success and result.chi2 - halo.chi2 > config.halo_test_chi2
+                    and 0.0 < shape[1] < 1.0 and shape[0] > halo.psf_sigma[0]):
+                return dataclasses.replace(halo, nfev=halo.nfev + result.nfev)
     if model.n_psf == 0 and model.held_halo is None and not np.isfinite(p_width):
         free = dataclasses.replace(config, psf_mode="estimate")
         p_width = pval(_width_score(TrackModel(region, pixels, r0, c0, times - init.t_ref, free,

@@ -49,8 +49,8 @@ MAX_LOG_SIGMA_STEP = 0.4
 #: otherwise run to zero or infinity; the profiles need 0 < sigma < inf.
 SIGMA_LIMITS_PX = (0.03, 5.0)
 _LOG_LIMITS = np.log(SIGMA_LIMITS_PX)
-#: Parameter scales (x0, vx, y0, vy, log widths) of the optimiser: pixels, pixels per second.
-PARAM_SCALE = np.array([0.1, 0.05, 0.1, 0.05, 0.1, 0.1])
+#: Parameter scales (x0, vx, y0, vy, log widths or the core + halo's log widths and logit fraction)
+PARAM_SCALE = np.array([0.1, 0.05, 0.1, 0.05, 0.1, 0.1, 0.3])
 
 
 def psf_parameter_count(mode: str) -> int:

@@ -118,3 +118,13 @@ def test_core_halo_model_is_chosen_for_a_moffat_and_removes_most_of_its_y_bias()
         assert abs(fit.y0 - y0) < 0.003 and abs(fit.y0 - y0) < 0.25 * abs(single.y0 - y0)
         assert fit.chi2 < 0.1 * single.chi2
         assert fit.trust_record()["psf"]["model"] == "core_halo"
+
+
+@pytest.mark.parametrize("psf_mode", ["estimate", "estimate_xy", "core_halo"])
+def test_every_psf_mode_survives_the_levenberg_marquardt_fallback(psf_mode):
+    # one evaluation allowed: the Gauss-Newton steps give way to MINPACK at once
+    cube = render_track(15.2, 5.3, 600.0, gaussian(0.3), n_sub=8, n_t=4) + 200.0
+    fit = fit_track_psf(cube, TIMES, _seed(15.2, 5.3, dx=0.3), noise_sigma=1.0,
+                        config=PsfFitConfig(psf_mode=psf_mode, max_nfev=1))
+    assert "Levenberg-Marquardt" in fit.message
+    assert np.isfinite(fit.x0) and np.isfinite(fit.chi2)
