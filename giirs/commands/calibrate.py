@@ -77,7 +77,10 @@ def run(args: argparse.Namespace) -> int:
         return 1
     calibration = type(calibration)(**{**calibration.__dict__, "inputs": tuple(names)})
     calibration.save(args.out)
-    print(f"{args.out}: sigma_x = {calibration.sigma_x:.4f} +- {calibration.sigma_x_err:.4f} "
-          f"px, sigma_y = {calibration.sigma_y:.4f} +- {calibration.sigma_y_err:.4f} px from "
-          f"{calibration.n_sequences} stars of {len(names)} sequences")
+    halo = (f", halo {calibration.halo_sigma:.4f} px holding {calibration.halo_weight:.3f}"
+            if calibration.model == "core_halo" else "")
+    print(f"{args.out}: {calibration.model}, sigma_x = {calibration.sigma_x:.4f} +- "
+          f"{calibration.sigma_x_err:.4f} px, sigma_y = {calibration.sigma_y:.4f} +- "
+          f"{calibration.sigma_y_err:.4f} px{halo} from {calibration.n_sequences} stars of "
+          f"{len(names)} sequences")
     return 0
