@@ -29,8 +29,7 @@ from scipy import ndimage  # noqa: E402
 from scipy.linalg.lapack import dposv  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
-from giirs import fit as fit_module  # noqa: E402
-from giirs import instrument, noise, track_model  # noqa: E402
+from giirs import instrument, line_fit, noise, track_model  # noqa: E402
 from giirs.detection.stack_image import BINOMIAL, binomial_smooth  # noqa: E402
 from giirs.fit import LineFit, PsfFitConfig, fit_track_psf  # noqa: E402
 from giirs.fusion import comoving_stack  # noqa: E402
@@ -72,7 +71,7 @@ def rows(repeat: int) -> list[tuple[str, float, float, float]]:
     t = np.arange(12) / 3.0
     v = 100 + 1.3 * t + rng.normal(0, 0.05, 12)
     compare("line fit, 12 points: closed form vs np.linalg.lstsq (with its design matrix)",
-            lambda: fit_module._line_lstsq(t, v),
+            lambda: line_fit._line_lstsq(t, v),
             lambda: np.linalg.lstsq(np.stack([np.ones_like(t), t], axis=1), v)[0])
     a = rng.normal(size=(60, 24))
     gram, rhs = a.T @ a, rng.normal(size=(24, 4))

@@ -1,5 +1,5 @@
-"""Trajectory fits: the paper's least-squares line fit (Eq. 13-14) and a trajectory-constrained
-PSF fit that goes beyond it.
+"""Trajectory fits: the paper's least-squares line fit (Eq. 13-14, ``giirs.line_fit``,
+re-exported here) and a trajectory-constrained PSF fit that goes beyond it.
 
 The paper fits X_i and Y_i of the per-frame centres of mass (Eq. 12) against the frame times
 with two straight lines. Its x accuracy improves because the track sweeps across pixel phases,
@@ -7,7 +7,9 @@ but y keeps one sub-pixel phase for the whole sequence, so the pixel-phase bias 
 mass on a 0.3 px PSF stays in y (Fig. 15). :func:`fit_track_psf` instead fits one
 pixel-integrated Gaussian moving on a straight line to all frames at once: it models the pixel
 integration (and the drift during the exposure), so it has no pixel-phase bias, and it weights
-every pixel by the information it carries.
+every pixel by the information it carries. Its numerical core is ``giirs.track_model``, the
+tests of its residuals ``giirs.misfit``; the PSF width is estimated with the trajectory
+(docs/psf.md).
 """
 
 from __future__ import annotations
@@ -15,21 +17,20 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.special import chdtrc, fdtrc
 
 from giirs import instrument
 from giirs.geometry import pixel_index
-from giirs.noise_stats import difference_noise, region_level_varies
+from giirs.line_fit import MIN_LINE_FRAMES, LineFit, fit_track_lsf
+from giirs.misfit import MISFIT_P_VALUE, noise_test, width_score, width_z2
+from giirs.noise_stats import region_level_varies
 from giirs.result import TrajectoryFit
-from giirs.robust import MAD_TO_SIGMA, median
+from giirs.robust import median
 from giirs.track_model import PSF_MODES, TrackModel, gauss_newton, psf_parameter_count
 
 __all__ = ["LineFit", "fit_track_lsf", "PsfFitConfig", "PsfTrackFit", "fit_track_psf",
            "FIT_ROW_MARGIN_PX", "MIN_LINE_FRAMES", "MISFIT_P_VALUE", "WIDTH_TEST_CHI2",
            "PSF_MODES"]
 
-#: Fewest frames a line fit (Eq. 13-14) is made from: two points always lie on a line.
-MIN_LINE_FRAMES = 3
 #: The PSF fit's rows reach this many pixels further along x than ``half_width``: the spot is
 #: smeared along x by the drift during the exposure.
 FIT_ROW_MARGIN_PX = 1
@@ -40,132 +41,17 @@ MIN_NOISE_SIGMA = 1e-6
 OUTLIER_OVER_MEDIAN = 4.0
 #: Frames that must be left after dropping the outliers, else none is dropped.
 MIN_FIT_FRAMES = 6
-#: A fit is flagged as a misfit of its PSF model when its p-value is below this: one false alarm
-#: in a thousand fits with the right model and the noise right (docs/psf.md). The p-value is the
-#: Bonferroni combination 2 min(p_chi2, p_width) of the chi-square of the pixel residuals (any
-#: misfit) and, for a width held fixed, the score test of that width (a wrong width: 1 degree of
-#: freedom instead of thousands, hence the power at faint stars).
-MISFIT_P_VALUE = 1e-3
 #: Default ``PsfFitConfig.width_test_chi2``: the estimated width replaces the configured one
 #: when they differ by more than two standard errors (Wald statistic 4, between Akaike's 2 and
 #: the Bayesian criterion's ln(K) ~ 7.6). At the right 0.3 px the width stays held in 95 % of
 #: fits (the PSF-as-nuisance cost, up to 1.18x in eps_o, is not paid); a width off by a sixth
 #: is estimated wherever it matters (docs/psf.md).
 WIDTH_TEST_CHI2 = 4.0
-#: The misfit tests take the noise from the frame differences of the pixels within this many
-#: pixels around the fitted region (the pipeline's region of interest: no light of the spot),
-#: so that a noise that varies over the detector (stray light's photon noise) is the local one.
-LOCAL_NOISE_MARGIN_PX = 5
-#: Fewest such differences for the local noise (its variance then to 4.5 %, and the tests
-#: F-tests with that many degrees of freedom); with fewer, ``noise_sigma`` stands.
-MIN_LOCAL_NOISE_VALUES = 1000
 #: Default ``PsfFitConfig.halo_test_chi2``: a single-width fit whose residuals reject it
 #: (``p_chi2`` < ``MISFIT_P_VALUE``) is refitted with a core + halo; the two more parameters
 #: stay when they lower the chi-square by more than 2 ln(2000) ~ 15 (the Bayesian criterion for
 #: the ~2000 pixel values of a fit).
 HALO_TEST_CHI2 = 15.0
-
-
-@dataclasses.dataclass(frozen=True)
-class LineFit(TrajectoryFit):
-    """x(t) = x0 + vx (t - t_ref), y(t) = y0 + vy (t - t_ref) fitted to per-frame positions.
-
-    Attributes
-    ----------
-    x0, vx, y0, vy, t_ref : float
-        Pixels, pixels per second, seconds.
-    inliers : ndarray of bool, shape (C,)
-        Frames used by the final fit (finite and not rejected as outliers).
-    residual_x, residual_y : ndarray, shape (C,)
-        Measured minus fitted position in every frame (NaN where not measured).
-    rms : float
-        Root-mean-square of the 2-D residual over the inliers, pixels.
-    """
-
-    inliers: np.ndarray
-    residual_x: np.ndarray
-    residual_y: np.ndarray
-    rms: float
-
-
-def _line_lstsq(t: np.ndarray, v: np.ndarray) -> tuple[float, float]:
-    """Intercept and slope of the least-squares line v = b + slope t (the normal equations in
-    closed form: a dozen points do not need ``np.linalg.lstsq``'s general machinery)."""
-    t_mean, v_mean = float(t.mean()), float(v.mean())
-    dt = t - t_mean
-    spread = float(dt @ dt)
-    slope = float(dt @ (v - v_mean)) / spread if spread > 0 else 0.0
-    return v_mean - slope * t_mean, slope
-
-
-def fit_track_lsf(
-    t: np.ndarray,
-    x: np.ndarray,
-    y: np.ndarray,
-    *,
-    t_ref: float | None = None,
-    clip_sigma: float = 3.5,
-    min_clip_px: float = 0.25,
-    max_iter: int = 5,
-) -> LineFit:
-    """Least-squares fit of X and Y against frame time (Eq. 13-14), robust to outlier frames.
-
-    Each axis is fitted separately by linear least squares, as in the paper. Frames whose
-    residual exceeds ``clip_sigma`` robust standard deviations (1.4826 MAD, but at least
-    ``min_clip_px``) on either axis are rejected and the fit repeated, so that one frame
-    corrupted by a cosmic ray or a neighbouring star does not bend the line. The rejection
-    stops when the inliers no longer change, when fewer than 3 would be left, or after
-    ``max_iter`` fits; the line returned is always the fit of the inliers returned, its
-    residuals and RMS those of that line.
-
-    Parameters
-    ----------
-    t : ndarray, shape (C,)
-        Frame times, seconds.
-    x, y : ndarray, shape (C,)
-        Per-frame positions (Eq. 12), pixels; NaN where a frame gave none.
-    t_ref : float, optional
-        Reference time of the fit; default the mean frame time.
-    clip_sigma : float
-        Rejection threshold, robust standard deviations of the residuals.
-    min_clip_px : float
-        Smallest rejection threshold, pixels (noise-free centres have a tiny MAD).
-    max_iter : int
-        Most fits made (the first on every measured frame).
-
-    Returns
-    -------
-    LineFit
-
-    Raises
-    ------
-    ValueError
-        If fewer than 3 frames have a finite position.
-    """
-    t = np.asarray(t, dtype=float)
-    x = np.asarray(x, dtype=float)
-    y = np.asarray(y, dtype=float)
-    t_ref = float(np.mean(t)) if t_ref is None else float(t_ref)
-    inliers = np.isfinite(x) & np.isfinite(y)
-    if inliers.sum() < MIN_LINE_FRAMES:
-        raise ValueError(f"line fit needs at least {MIN_LINE_FRAMES} measured frames, got "
-                         f"{int(inliers.sum())}")
-    tt = t - t_ref
-    measured = inliers.copy()
-    for iteration in range(max_iter):
-        bx, ax = _line_lstsq(tt[inliers], x[inliers])
-        by, ay = _line_lstsq(tt[inliers], y[inliers])
-        rx, ry = x - (bx + ax * tt), y - (by + ay * tt)
-        if iteration == max_iter - 1:
-            break  # no refit left: the fit, its residuals and its inliers stay one set
-        sx = max(MAD_TO_SIGMA * median(np.abs(rx[inliers])), min_clip_px / clip_sigma)
-        sy = max(MAD_TO_SIGMA * median(np.abs(ry[inliers])), min_clip_px / clip_sigma)
-        keep = measured & (np.abs(rx) <= clip_sigma * sx) & (np.abs(ry) <= clip_sigma * sy)
-        if keep.sum() < MIN_LINE_FRAMES or np.array_equal(keep, inliers):
-            break
-        inliers = keep
-    rms = float(np.sqrt(np.mean(rx[inliers] ** 2 + ry[inliers] ** 2)))
-    return LineFit(bx, ax, by, ay, t_ref, inliers, rx, ry, rms)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -443,14 +329,14 @@ def fit_track_psf(
     if config.fit_background == "auto":
         config = dataclasses.replace(
             config, fit_background=region_level_varies(region, pixels, use, noise_sigma))
-    pval = _noise_test(cube, origin, (r0, r1, c0, c1), use, noise_sigma)
+    pval = noise_test(cube, origin, (r0, r1, c0, c1), use, noise_sigma)
     model = TrackModel(region, pixels, r0, c0, times - init.t_ref, config, noise_sigma)
     fit = _fit(model, model.initial([init.x0, init.vx, init.y0, init.vy]), use, config)
     p_width = float("nan")
     if model.n_psf and not model.halo and config.width_test_chi2 is not None:
         # Keep the estimated width only if the data ask for it: the Wald statistic of the
         # width(s) against the configured ones stands for the chi-square they save (docs/psf.md)
-        z2 = _width_z2(fit, model)
+        z2 = width_z2(fit[0], fit[2], model)
         if z2 < config.width_test_chi2:
             fixed = dataclasses.replace(config, psf_mode="fixed")
             held = TrackModel(region, pixels, r0, c0, times - init.t_ref, fixed, noise_sigma)
@@ -480,62 +366,12 @@ def fit_track_psf(
                 return dataclasses.replace(halo, nfev=halo.nfev + result.nfev)
     if model.n_psf == 0 and model.held_halo is None and not np.isfinite(p_width):
         free = dataclasses.replace(config, psf_mode="estimate")
-        p_width = pval(_width_score(TrackModel(region, pixels, r0, c0, times - init.t_ref, free,
+        p_width = pval(width_score(TrackModel(region, pixels, r0, c0, times - init.t_ref, free,
                                                noise_sigma), fit[1], fit[6],
                                     config.shot_noise_gain), 1)
     p_combined = min(1.0, 2.0 * float(np.nanmin([result.p_chi2, p_width])))
     return dataclasses.replace(result, p_width=p_width,
                                p_value=p_combined if np.isfinite(p_width) else result.p_chi2)
-
-
-def _noise_test(cube: np.ndarray, origin: tuple[int, int], box: tuple[int, int, int, int],
-                frames: np.ndarray, noise_sigma: float):
-    """The misfit tests' p-value of a statistic (in units of ``noise_sigma``^2) and its
-    degrees of freedom: an F-test against the local noise of the pixels around the fitted
-    region (``LOCAL_NOISE_MARGIN_PX``) when there are enough of them, else chi-square."""
-    r0, r1, c0, c1 = (v - o for v, o in zip(box, (origin[0], origin[0], origin[1], origin[1]),
-                                            strict=True))
-    m = LOCAL_NOISE_MARGIN_PX
-    a0, b0 = max(r0 - m, 0), max(c0 - m, 0)
-    around = cube[:, a0 : min(r1 + m, cube.shape[1]), b0 : min(c1 + m, cube.shape[2])]
-    outside = np.ones(around.shape[1:], bool)
-    outside[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] = False
-    values = around[:, outside][np.flatnonzero(frames)].astype(np.float32)  # no uint wrap
-    sigma, n_values = (difference_noise(values[1:] - values[:-1], sample_step=1)
-                       if values.shape[0] > 1 and values.shape[1] else (0.0, 0))
-    if n_values < MIN_LOCAL_NOISE_VALUES:
-        return lambda stat, dof: float(chdtrc(dof, stat))
-    # rounding alone leaves 1/sqrt(12) count (constant pixels differ by nothing)
-    ratio = noise_sigma**2 / max(sigma**2, instrument.ROUNDING_VARIANCE)
-    return lambda stat, dof: float(fdtrc(dof, n_values, stat * ratio / dof))
-
-
-def _width_score(free: TrackModel, p_held: np.ndarray, frames: np.ndarray,
-                 gain: float | None) -> float:
-    """Score (Lagrange multiplier) statistic of a held width.
-
-    With the residuals r and the Jacobian J of the model whose width is free, both at the held
-    solution, and j the width's column projected off the others, (j^T r)^2 / (j^T V j) is
-    chi-square with one degree of freedom if the width is right; V is the pixels' noise
-    variance over the fit's (1 without a shot-noise gain).
-    """
-    free.select(frames)
-    p = free.initial(p_held[:4])
-    r, jac = free.residuals(p), free.jacobian(p)
-    traj, width = jac[:, :4], jac[:, 4]
-    try:
-        width = width - traj @ np.linalg.solve(traj.T @ traj, traj.T @ width)
-    except np.linalg.LinAlgError:
-        return float("nan")
-    var = 1.0
-    if gain:
-        _, model, _, _, u = free.residual_matrix(p)
-        star = np.clip(u[: model.shape[0], None] * model, 0.0, None).ravel()
-        var = 1.0 + star / (gain * free.noise**2)
-    denominator = float(np.sum(width * width * var))
-    if not denominator > 0:
-        return float("nan")
-    return float(width @ r) ** 2 / denominator
 
 
 #: (p, p_eval, jac, success, message, chi2_frames, frames_used, nfev) of one fit.
@@ -558,17 +394,6 @@ def _fit(model: TrackModel, p: np.ndarray, use: np.ndarray, config: PsfFitConfig
             break
         use = use & ~bad
     return p, p_eval, jac, success, message, chi2, use, nfev
-
-
-def _width_z2(fit: _Fit, model: TrackModel) -> float:
-    """Wald statistic of the fitted log widths against the configured ones (noise-scaled)."""
-    p, jac = fit[0], fit[2]
-    try:
-        cov = np.linalg.inv(jac.T @ jac)[4:, 4:]
-        d = p[4:] - np.log(model.sigma_fixed[: model.n_psf])
-        return float(d @ np.linalg.solve(cov, d))
-    except np.linalg.LinAlgError:
-        return float("inf")
 
 
 def _assemble(model: TrackModel, fit: _Fit, t_ref: float, n: int, config: PsfFitConfig,
