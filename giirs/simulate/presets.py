@@ -37,6 +37,7 @@ import numpy as np
 from giirs import instrument, projection
 from giirs.sequence import Sequence
 from giirs.simulate.background import BackgroundConfig
+from giirs.simulate.glare import glare_config
 from giirs.simulate.scene import SceneConfig, SkyStar, simulate_scene
 from giirs.simulate.straylight import (
     StrayLightConfig,
@@ -148,7 +149,15 @@ _SPECS: dict[str, _Spec] = {
     "corner": _Spec(stars=((236.0, 16.0, 4.5),), sigma_n=2.0, ra_offset_deg=-3.4),
     "empty": _Spec(stars=(), sigma_n=4.0, hot_pixels=3, cosmic_rays=2, ra_offset_deg=4.0,
                    target_xy=(128.0, 165.0)),
+    # the stronger stray light (giirs.simulate.glare); ``strength`` is its knob G
+    "glare": _Spec(stars=((124.0, 200.0, 6.0),), sigma_n=4.0, local_time_h=0.0, strength=2.0),
+    "glare-empty": _Spec(stars=(), sigma_n=4.0, local_time_h=0.0, strength=2.0,
+                         target_xy=(128.0, 165.0)),
 }
+#: Presets whose stray light is the glare of :mod:`giirs.simulate.glare`.
+_GLARE_PRESETS = ("glare", "glare-empty")
+#: Second key of a glare sequence's seed (its source and ghosts), beside the noise's.
+_GLARE_SEED_KEY = 4095
 
 #: Preset names accepted by :func:`make_preset` (``day`` is :func:`day_sequences`).
 PRESETS: tuple[str, ...] = (*_SPECS, "day")
@@ -212,7 +221,8 @@ def _background(spec: _Spec, opts: PresetOptions) -> BackgroundConfig:
 
 def _scene(
     name: str, spec: _Spec, opts: PresetOptions, seq_id: str, date_obs: str, seed: Any,
-    strength: float,
+    strength: float, straylight: StrayLightConfig | None = None,
+    params: dict[str, Any] | None = None,
 ) -> tuple[Sequence, Truth]:
     """Render one preset sequence (stars placed on the sky at their wanted t = 0 pixels)."""
     los_ra, los_dec = los_for_time(date_obs, ra_offset_deg=spec.ra_offset_deg)
@@ -236,10 +246,10 @@ def _scene(
         los_ra=los_ra, los_dec=los_dec, date_obs=date_obs, seq_id=seq_id,
         exposure=opts.exposure, target_hip=target_hip, target_xy=spec.target_xy,
         target_offset=POINTING_ERROR_PX, background=_background(spec, opts),
-        straylight=StrayLightConfig(strength=strength),
+        straylight=straylight or StrayLightConfig(strength=strength),
     )
     return simulate_scene(stars, config, seed=seed, params={
-        "preset": name, "local_time_h": round(local_solar_time(date_obs), 6)})
+        "preset": name, "local_time_h": round(local_solar_time(date_obs), 6), **(params or {})})
 
 
 def make_preset(name: str, options: PresetOptions = PresetOptions(),
@@ -274,7 +284,12 @@ def make_preset(name: str, options: PresetOptions = PresetOptions(),
     for k in range(options.count):
         seq_id = stem if options.count == 1 else f"{stem}_{k:03d}"
         seed = np.random.SeedSequence([int(options.seed), k])
-        out.append(_scene(name, spec, options, seq_id, date_obs, seed, strength))
+        light = None
+        if name in _GLARE_PRESETS:
+            light = glare_config(strength, np.random.default_rng(
+                [int(options.seed), k, _GLARE_SEED_KEY]))
+        out.append(_scene(name, spec, options, seq_id, date_obs, seed, strength, light,
+                          {"glare_strength": strength} if light is not None else None))
     return out
 
 

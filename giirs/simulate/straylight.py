@@ -36,6 +36,8 @@ __all__ = [
     "utc_for_local_time",
     "straylight_cube",
     "shot_noise_sigma",
+    "Ghost",
+    "ghost_cube",
 ]
 
 
@@ -59,6 +61,8 @@ class StrayLightConfig:
         g, fractional growth of the glow per second.
     shot_gain : float
         Variance of the shot noise per count of stray light (counts).
+    ghosts : tuple of Ghost
+        Saturated ghost images of the Sun (``giirs.simulate.glare``), added to the glow.
     """
 
     strength: float = 0.0
@@ -68,6 +72,7 @@ class StrayLightConfig:
     drift_px_s: float = 3.0
     growth_per_s: float = 0.05
     shot_gain: float = 1.0
+    ghosts: tuple[Ghost, ...] = ()
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.strength) and self.strength >= 0):
@@ -79,6 +84,51 @@ class StrayLightConfig:
     def enabled(self) -> bool:
         """True when the strength is positive."""
         return self.strength > 0
+
+
+@dataclasses.dataclass(frozen=True)
+class Ghost:
+    """A ghost image of the Sun: a flat-topped blob that moves and grows during the sequence.
+
+    Its level is ``amplitude`` inside radius r(t) = radius_px * (1 + growth_per_s * t) of its
+    centre (x + vx t, y + vy t) and falls off as a Gaussian of width ``edge_px`` outside, so
+    an amplitude above 4095 counts saturates a disc that grows and moves: nothing like a star.
+
+    Attributes
+    ----------
+    x, y : float
+        Centre at t = 0, pixels.
+    amplitude : float
+        Level of the core, counts (at stray-light strength 1).
+    radius_px, edge_px : float
+        Core radius at t = 0 and width of its edge, pixels.
+    vx, vy : float
+        Motion of the centre, pixels per second.
+    growth_per_s : float
+        Fractional growth of the radius per second.
+    """
+
+    x: float
+    y: float
+    amplitude: float
+    radius_px: float
+    edge_px: float = 2.0
+    vx: float = 0.0
+    vy: float = 0.0
+    growth_per_s: float = 0.0
+
+
+def ghost_cube(ghosts: tuple[Ghost, ...], times: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """Add the ghosts to ``out`` (C, N_x, N_y) in place, counts; returns ``out``."""
+    ix = np.arange(out.shape[1], dtype=np.float32)[:, None]
+    iy = np.arange(out.shape[2], dtype=np.float32)[None, :]
+    for g in ghosts:
+        for k, t in enumerate(np.asarray(times, dtype=float)):
+            r = g.radius_px * (1.0 + g.growth_per_s * t)
+            d = np.hypot(ix - np.float32(g.x + g.vx * t), iy - np.float32(g.y + g.vy * t))
+            over = np.maximum(d - np.float32(r), 0.0) / np.float32(g.edge_px)
+            out[k] += np.float32(g.amplitude) * np.exp(-0.5 * over * over)
+    return out
 
 
 def straylight_strength(
@@ -176,6 +226,8 @@ def straylight_cube(
         d = np.hypot(ix - np.float32(xs + config.drift_px_s * t), iy - np.float32(ys))
         level = config.strength * config.amplitude * (1.0 + config.growth_per_s * t)
         np.multiply(np.exp(-d / np.float32(config.scale_px)), np.float32(level), out=out[k])
+    if config.ghosts:
+        ghost_cube(config.ghosts, times, out)
     if vignetting_map is not None:
         out *= vignetting_map
     return out
