@@ -32,7 +32,7 @@ import numpy as np
 
 from giirs import instrument
 from giirs.centroid import PHI_HALF_PX, correct_com_phase, track_com
-from giirs.detection import DetectionConfig, detect_lines, detect_stack
+from giirs.detection import DetectionConfig, detect_lines, detect_stack, rejection_counts
 from giirs.fit import (
     FIT_ROW_MARGIN_PX,
     LineFit,
@@ -587,6 +587,7 @@ def _run(sequence: Sequence, config: PipelineConfig, recorder: Recorder) -> Sequ
     extra: dict[str, Any] = {
         "detector": config.detector,
         "n_candidates": len(candidates),
+        "rejected_candidates": rejection_counts(candidates),
         "noise_sigma": sigma,
         "saturated_fraction": saturated,
         "expected_velocity": velocity,

@@ -58,6 +58,9 @@ class TrackCandidate:
     accepted : bool
     reason : str
         Why it was rejected (empty when accepted).
+    check : str
+        Short name of the test that rejected it (``giirs.detection.REJECTION_NAMES``; empty
+        when accepted): what the result record counts in ``rejected_candidates``.
     detector : str
         ``"stack"`` or ``"line"``.
     saturated : bool
@@ -84,6 +87,7 @@ class TrackCandidate:
     straightness: float = float("nan")
     accepted: bool = False
     reason: str = ""
+    check: str = ""
     detector: str = "stack"
     saturated: bool = False
     evidence: TrackEvidence | None = dataclasses.field(default=None, repr=False, compare=False)

@@ -18,12 +18,49 @@ config
     :class:`DetectionConfig`, the parameters of both.
 stack, stack_image, frame_checks
     The stack detector, its detection image and its per-candidate checks.
+point_source
+    The stack detector's point-source checks against stray light (named, with thresholds).
 lines
     The line detector.
+
+Every rejected candidate carries the short name of the test that rejected it
+(``TrackCandidate.check``, one of :data:`REJECTION_NAMES`); the result record counts them in
+``extra["rejected_candidates"]`` (:func:`rejection_counts`).
 """
 
 from giirs.detection.config import DetectionConfig
 from giirs.detection.lines import detect_lines, line_integrals
+from giirs.detection.point_source import CHECKS
 from giirs.detection.stack import detect_stack
 
-__all__ = ["DetectionConfig", "detect_stack", "detect_lines", "line_integrals"]
+__all__ = ["DetectionConfig", "detect_stack", "detect_lines", "line_integrals",
+           "REJECTION_NAMES", "rejection_counts"]
+
+#: Names of the tests that reject candidates, with what each means.
+REJECTION_NAMES: dict[str, str] = {
+    "duplicate": "the same track as a stronger accepted one",
+    "sidelobe": "a ripple of a much brighter accepted track",
+    "off_detector": "on the detector in too few frames",
+    "stack_snr": "co-moving stack SNR below the acceptance threshold",
+    "not_spread": "signal not spread over the frames (an impulse hit, changing sky)",
+    "saturated_faint": "saturated pixels on a faint track (clipped sky, hot pixel)",
+    "extended": "not concentrated like a point source in the stack",
+    "saturated_surroundings": "next to a saturated structure (point_source check)",
+    "profile_width": "spot wider across the drift than the PSF (point_source check)",
+    "flux_consistency": "per-frame flux not steady (point_source check)",
+    "local_snr": "too faint against its own surroundings (point_source check)",
+    "motion": "per-frame centres not moving at the sidereal drift, or not straight",
+    "line_integral": "line detector: line integral below the fraction of the strongest",
+    "line_coverage": "line detector: too few non-zero pixels along the line",
+}
+assert set(CHECKS) <= set(REJECTION_NAMES)
+
+
+def rejection_counts(candidates) -> dict[str, int]:
+    """Rejected candidates by the name of the test that rejected them (sorted by name)."""
+    counts: dict[str, int] = {}
+    for c in candidates:
+        if not c.accepted:
+            name = c.check or "other"
+            counts[name] = counts.get(name, 0) + 1
+    return dict(sorted(counts.items()))

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from giirs.detection.point_source import CHECKS
+
 __all__ = ["DetectionConfig"]
 
 
@@ -54,6 +56,9 @@ class DetectionConfig:
         Line detector: lines whose integral reaches this fraction of the strongest are kept.
     line_min_coverage : float
         Line detector: fraction of the line's l pixels that must be non-zero in the fused image.
+    point_checks : tuple of str
+        Stack detector: the point-source checks of :mod:`giirs.detection.point_source` that
+        run (all by default; the stray-light ablation removes them one at a time).
     """
 
     candidate_sigma: float = 5.0
@@ -71,3 +76,11 @@ class DetectionConfig:
     sidelobe_ratio: float = 500.0
     line_fraction: float = 0.5
     line_min_coverage: float = 0.5
+    point_checks: tuple[str, ...] = CHECKS
+
+    def __post_init__(self) -> None:
+        checks = tuple(self.point_checks)  # JSON gives a list
+        unknown = sorted(set(checks) - set(CHECKS))
+        if unknown:
+            raise ValueError(f"unknown point-source check(s) {unknown}; choose from {CHECKS}")
+        object.__setattr__(self, "point_checks", checks)

@@ -24,12 +24,14 @@ from giirs.robust import row_mad_sigmas, row_medians
 from giirs.tracks import RegionOfInterest, TrackCandidate, roi_for_tracks
 
 __all__ = ["PredictedTrack", "predicted_track", "frame_fluxes", "track_evidence",
-           "check_motion", "WEIGHTS", "RING_PIXELS"]
+           "check_motion", "WEIGHTS", "RING", "RING_PIXELS"]
 
 _BOX = 2 * RING_HALF_PX + 1
 _RING = np.ones((_BOX, _BOX), bool)
 _RING[RING_HALF_PX - CORE_HALF_PX : RING_HALF_PX + CORE_HALF_PX + 1,
       RING_HALF_PX - CORE_HALF_PX : RING_HALF_PX + CORE_HALF_PX + 1] = False
+#: The ring of the 7 x 7 box (2 to 3 pixels out), boolean.
+RING = _RING
 #: Pixels of the ring from 2 to 3 pixels out (40).
 RING_PIXELS = int(_RING.sum())
 _RING_XY = np.stack([np.ones(RING_PIXELS),

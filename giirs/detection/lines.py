@@ -104,14 +104,16 @@ def detect_lines(
             window = segmented[k, max(a - SUPPORT_HALF_PX, 0) : a + SUPPORT_HALF_PX + 1, j : j + 2]
             support += bool(window.any())
         nonzero = float(cover[i, j])  # non-zero pixels in the 2-pixel-wide band
-        reason = ""
+        reason = check = ""
         if value < config.line_fraction * best:
             reason = f"line integral {value:.0f} < {config.line_fraction:g} x strongest {best:.0f}"
+            check = "line_integral"
         elif nonzero < config.line_min_coverage * n:
             reason = f"only {nonzero:.0f} non-zero pixels along the {n}-pixel line"
+            check = "line_coverage"
         candidates.append(TrackCandidate(
             x0=float(x_pred[0]), y0=y_mid, x1=float(x_pred[-1]), y1=y_mid, x_ref=x_mid,
             y_ref=y_mid, t_ref=t_ref, velocity=velocity, score=value / best if best else 0.0,
             support=support, n_visible=int(np.sum(visible)), accepted=not reason,
-            reason=reason, detector="line"))
+            reason=reason, check=check, detector="line"))
     return candidates

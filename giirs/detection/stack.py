@@ -18,12 +18,14 @@ import numpy as np
 from giirs import instrument
 from giirs.detection.config import DetectionConfig
 from giirs.detection.frame_checks import (
+    RING,
     RING_PIXELS,
     WEIGHTS,
     check_motion,
     predicted_track,
     track_evidence,
 )
+from giirs.detection.point_source import check_point_source
 from giirs.detection.stack_image import concentration, normalised_stack, stack_peaks
 from giirs.geometry import pixel_index
 from giirs.noise import exclusion_counts
@@ -130,7 +132,7 @@ def detect_stack(
                     if abs(a - x_ref) < DUPLICATE_X_PX
                     and abs(b - y_ref) < config.min_separation_px), None)
         if dup is not None:
-            candidates.append(TrackCandidate(**base, support=0,
+            candidates.append(TrackCandidate(**base, support=0, check="duplicate",
                                              reason=f"duplicate of track {dup}"))
             continue
         # The tiny ripples around a very bright track are not worth a look.
@@ -139,13 +141,13 @@ def detect_stack(
                        and accepted_peak[k] > config.sidelobe_ratio * score), None)
         if bright is not None:
             candidates.append(TrackCandidate(
-                **base, support=0,
+                **base, support=0, check="sidelobe",
                 reason=f"sidelobe of track {bright} ({accepted_peak[bright] / score:.0f}x "
                        "brighter)"))
             continue
         if vis.sum() < config.min_visible_frames:
             candidates.append(TrackCandidate(
-                **base, support=0,
+                **base, support=0, check="off_detector",
                 reason=f"inside the detector in only {int(vis.sum())} frames"))
             continue
         roi, raw, denoised, flux, sigma_local = evidence[track]
@@ -164,17 +166,19 @@ def detect_stack(
             jc = pixel_index(y_ref) - roi.c0
             half = SATURATION_HALF_WIDTH_PX
             saturated = bool((raw[:, :, max(jc - half, 0) : jc + half + 1] >= saturation).any())
-        reason = ""
+        reason = check = ""
         needed = config.robust_fraction * config.accept_sigma
         if score < config.accept_sigma:
-            reason = f"stack SNR {score:.1f} < {config.accept_sigma:g}"
+            reason, check = f"stack SNR {score:.1f} < {config.accept_sigma:g}", "stack_snr"
         elif robust < needed:
+            check = "not_spread"
             reason = (f"signal not spread over the frames: robust SNR {robust:.1f} < "
                       f"{needed:.1f} (stack {score:.1f} sigma, {support}/{int(good.sum())} "
                       "frames with signal)")
             if support <= IMPULSE_FRAMES:
                 reason += ": single-frame impulse (cosmic ray?)"
         if not reason and saturated and robust < config.saturated_min_snr:
+            check = "saturated_faint"
             # Only a bright star saturates by itself; near a faint track, clipped pixels are a
             # hot pixel or sky under stray light reaching full scale, changing in time.
             reason = (f"saturated pixels on a faint track (robust SNR {robust:.1f} < "
@@ -183,15 +187,22 @@ def detect_stack(
             conc = concentration(stack, i, j)
             if conc < config.min_concentration:
                 reason = f"extended, not point-like (concentration {conc:.2f})"
+                check = "extended"
+        if not reason:
+            check, reason = check_point_source(
+                config.point_checks, frames=frames, x=np.where(vis, x_pred, np.nan),
+                y=track.y_pred, saturation=saturation, stack=stack, peak=(i, j), flux=flux,
+                sigma_f=sigma_f, denoised=denoised, origin=roi.origin, weights=WEIGHTS,
+                ring=RING)
         cand = TrackCandidate(**base, robust_snr=robust, support=support, saturated=saturated,
-                              reason=reason)
+                              reason=reason, check=check)
         if reason:
             candidates.append(cand)
             continue
         cand, reason, com, line = check_motion(cand, denoised, roi, times, track, flux,
                                                sigma_f, config)
         candidates.append(dataclasses.replace(
-            cand, accepted=not reason, reason=reason,
+            cand, accepted=not reason, reason=reason, check="motion" if reason else "",
             evidence=None if reason else TrackEvidence(roi, denoised, com, line)))
         if not reason:
             accepted_xy.append((x_ref, y_ref))

@@ -91,6 +91,8 @@ for _name in ("table3", "table4", "table6", "table7", "fig15"):
 for _name in ("table2", "table5", "chapter"):
     register(_name, f"giirs.reproduce.{_name}")
 register("limiting", "giirs.reproduce.limiting")
+# Paper Table 8 (in-orbit success by day and midnight) and the stronger stray light.
+register("table8", "giirs.reproduce.table8")
 # Chapter 2.4-2.5: centroiding methods and the pixel-frequency (S-curve) error.
 register("chapter-centroids", "giirs.reproduce.chapter_centroids")
 register("chapter-scurve", "giirs.reproduce.chapter_scurve")

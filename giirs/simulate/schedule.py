@@ -6,7 +6,8 @@ here is one sequence every ``step_minutes`` of local solar time at the sub-satel
 (the full reproduction takes 3 minutes: 480 a day, an eighth of the paper's ~3,850), each
 sensing one of the paper's stars -- a Hipparcos star of the band, V < 7.0 and |Dec| <= 11.5
 deg (Table 2), with its catalogue magnitude and ``TARGHIP`` -- at a seeded place in the frame,
-under the calibrated stray light of its local time (:func:`straylight_strength`). The
+under the calibrated stray light of its local time
+(:func:`giirs.simulate.straylight.calibrated_config`). The
 catalogue supplies the stars only (:func:`paper_stars`, imported when asked); the scene is
 the predicted star alone.
 
@@ -26,11 +27,11 @@ from giirs.sequence import Sequence
 from giirs.simulate.glare import glare_config
 from giirs.simulate.presets import DEFAULT_DATE, PresetOptions, _scene, _Spec
 from giirs.simulate.scene import SkyStar
-from giirs.simulate.straylight import straylight_strength, utc_for_local_time
+from giirs.simulate.straylight import calibrated_config, utc_for_local_time
 from giirs.truth import Truth
 
 __all__ = ["MIDNIGHT_WINDOW_H", "PAPER_DAYS", "PAPER_SIGMA_N", "is_midnight", "paper_stars",
-           "paper_day", "glare_night"]
+           "paper_day", "paper_day_sequence", "glare_night"]
 
 #: Table 8's "midnight": local solar time 22:30 to 01:30, hours from local midnight.
 MIDNIGHT_WINDOW_H: tuple[float, float] = (-1.5, 1.5)
@@ -114,17 +115,28 @@ def paper_day(
     if not 0 < step_minutes <= _MINUTES_PER_DAY:
         raise ValueError(f"step_minutes must be in (0, 1440], got {step_minutes}")
     stars = paper_stars() if stars is None else tuple(stars)
+    n = int(math.floor(_MINUTES_PER_DAY / step_minutes + 1e-9))
+    return [paper_day_sequence(date, k, step_minutes=step_minutes, seed=seed, stars=stars,
+                               sigma_n=sigma_n, strength_scale=strength_scale)
+            for k in range(n)]
+
+
+def paper_day_sequence(
+    date: str, k: int, *, step_minutes: float = 30.0, seed: int = 0,
+    stars: Seq[SkyStar] | None = None, sigma_n: float = PAPER_SIGMA_N,
+    strength_scale: float = 1.0,
+) -> tuple[Sequence, Truth]:
+    """Sequence ``k`` of :func:`paper_day` (local time ``k * step_minutes``), by itself: each
+    sequence has its own seeds, so a day can be simulated in pieces and in parallel."""
+    stars = paper_stars() if stars is None else tuple(stars)
     day = int(date.replace("-", ""))
-    rng = np.random.default_rng([int(seed), _DAY_KEY, day])
-    out = []
-    for k in range(int(math.floor(_MINUTES_PER_DAY / step_minutes + 1e-9))):
-        local_h = k * step_minutes / 60.0
-        hh, mm = divmod(round(k * step_minutes), 60)
-        strength = strength_scale * float(straylight_strength(local_h))
-        out.append(_sequence(rng, stars, local_h, date, f"{date}_{hh:02d}{mm:02d}",
-                             np.random.SeedSequence([int(seed), day, k]), strength, None,
-                             sigma_n, {}))
-    return out
+    local_h = k * step_minutes / 60.0
+    hh, mm = divmod(round(k * step_minutes), 60)
+    light = calibrated_config(local_h, strength_scale)
+    rng = np.random.default_rng([int(seed), _DAY_KEY, day, int(k)])
+    return _sequence(rng, stars, local_h, date, f"{date}_{hh:02d}{mm:02d}",
+                     np.random.SeedSequence([int(seed), day, int(k)]), light.strength, light,
+                     sigma_n, {})
 
 
 def glare_night(

@@ -38,7 +38,26 @@ __all__ = [
     "shot_noise_sigma",
     "Ghost",
     "ghost_cube",
+    "CALIBRATED_PEAK",
+    "CALIBRATED_WIDTH_H",
+    "MIDNIGHT_RIM_PX",
+    "calibrated_strength",
+    "calibrated_config",
 ]
+
+#: Table 8 calibration (docs/simulator.md, "Calibration to Table 8"): the strength at local
+#: midnight (glow amplitude 0.0134 x 6000 = 80 counts at the source, growing 38 % over a
+#: sequence) and the half width of its Lorentzian fall-off with the time from midnight, hours.
+#: Fitted so that our implementation of the paper's method succeeds 72.5 % of the time in
+#: 22:30-01:30 and 98.5 % outside (the middle of Table 8's ranges), from its measured success
+#: against strength.
+CALIBRATED_PEAK = 0.0134
+CALIBRATED_WIDTH_H = 4.69
+#: Width of the saturated band at the Sun-facing (low-y) edge at calibrated midnight, pixels
+#: (1.8 % of the frame; the paper gives no figure), narrowing to none where the strength falls
+#: to half its peak (4.7 h from midnight); static within a sequence, so Eq. 4 removes it and
+#: it costs only the stars under it.
+MIDNIGHT_RIM_PX = 6.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +82,8 @@ class StrayLightConfig:
         Variance of the shot noise per count of stray light (counts).
     ghosts : tuple of Ghost
         Saturated ghost images of the Sun (``giirs.simulate.glare``), added to the glow.
+    rim_px : float
+        Width of a saturated band along the low-y edge, pixels (0: none).
     """
 
     strength: float = 0.0
@@ -73,6 +94,7 @@ class StrayLightConfig:
     growth_per_s: float = 0.05
     shot_gain: float = 1.0
     ghosts: tuple[Ghost, ...] = ()
+    rim_px: float = 0.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.strength) and self.strength >= 0):
@@ -230,7 +252,33 @@ def straylight_cube(
         ghost_cube(config.ghosts, times, out)
     if vignetting_map is not None:
         out *= vignetting_map
+    if config.rim_px > 0:
+        # Whole columns at twice the 12-bit range: saturated whatever the shading and the
+        # noise (a partly lit column would be a bright, noisy line along the drift).
+        out[:, :, : int(round(config.rim_px))] += np.float32(2 * instrument.SATURATION_COUNTS)
     return out
+
+
+def calibrated_strength(local_time_hours: float | np.ndarray) -> float | np.ndarray:
+    """The Table 8 calibrated strength at a local solar time (docs/simulator.md).
+
+    s = CALIBRATED_PEAK / (1 + (dt / CALIBRATED_WIDTH_H)^2), dt the signed hours from local
+    midnight: stray light falls off with the Sun's distance from the line of sight, which
+    grows 15 deg an hour.
+    """
+    t = np.asarray(local_time_hours, dtype=float)
+    dt = np.mod(t + 12.0, 24.0) - 12.0
+    s = CALIBRATED_PEAK / (1.0 + (dt / CALIBRATED_WIDTH_H) ** 2)
+    return float(s) if s.ndim == 0 else s
+
+
+def calibrated_config(local_time_hours: float, scale: float = 1.0) -> StrayLightConfig:
+    """The calibrated stray light of a local time: glow of :func:`calibrated_strength` (times
+    ``scale``) and the saturated rim, ``MIDNIGHT_RIM_PX`` at midnight, none where the strength
+    is half its peak or less."""
+    rel = float(calibrated_strength(local_time_hours)) / CALIBRATED_PEAK
+    return StrayLightConfig(strength=scale * rel * CALIBRATED_PEAK,
+                            rim_px=MIDNIGHT_RIM_PX * max(2.0 * rel - 1.0, 0.0))
 
 
 def shot_noise_sigma(sigma_n: float, stray: np.ndarray, gain: float) -> np.ndarray:
