@@ -33,6 +33,7 @@ import numpy as np
 from giirs import instrument
 from giirs.centroid import PHI_HALF_PX, correct_com_phase, track_com
 from giirs.detection import DetectionConfig, detect_lines, detect_stack, rejection_counts
+from giirs.detection.sky_map import target_obscured
 from giirs.fit import (
     FIT_ROW_MARGIN_PX,
     LineFit,
@@ -44,7 +45,7 @@ from giirs.fit import (
 from giirs.fusion import fuse
 from giirs.geometry import on_detector, pixel_index
 from giirs.noise import exclusion_masks, global_mask, remove_fixed_noise
-from giirs.noise_stats import estimate_pixel_noise
+from giirs.noise_stats import estimate_pixel_noise, sky_level_varies
 from giirs.recorder import NullRecorder, Recorder
 from giirs.result import FramePosition, SequenceResult, StarResult
 from giirs.segment import PAPER_ALPHA, segment, segmentation_thresholds
@@ -593,6 +594,13 @@ def _run(sequence: Sequence, config: PipelineConfig, recorder: Recorder) -> Sequ
         "expected_velocity": velocity,
     }
     status, reason, target = _select_target(sequence, stars, config, recorder, extra)
+    if status != "ok" and sequence.target_xy is not None and sky_level_varies(frames, sigma):
+        # No target under a changing sky: say so when stray light covers where it should be.
+        x_t = sequence.target_xy[0] + velocity * (times - times[0])
+        why = target_obscured(frames, x_t, np.full_like(x_t, sequence.target_xy[1]), sigma,
+                              config.saturation)
+        if why:
+            status, reason, target = "rejected", f"{why}; {reason}", None
     recorder.log(f"status {status}" + (f": {reason}" if reason else ""),
                  level="INFO" if status == "ok" else "WARN")
     return SequenceResult(sequence.seq_id, status, reason, target, tuple(stars), extra)

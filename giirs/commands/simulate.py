@@ -25,7 +25,8 @@ from giirs.commands.options import (
 )
 
 #: Kept here (not imported) so that ``giirs --help`` does not import numpy.
-PRESET_NAMES: tuple[str, ...] = ("single", "faint", "two-star", "midnight", "corner", "empty")
+PRESET_NAMES: tuple[str, ...] = ("single", "faint", "two-star", "midnight", "corner", "empty",
+                                  "glare", "glare-empty")
 
 _EPILOG = """\
 presets:
@@ -35,6 +36,12 @@ presets:
   midnight   local midnight: strong, time-varying, saturating stray light (failure case)
   corner     a mag 4.5 star whose track runs into a lens-hood-shaded corner
   empty      no star; 3 hot pixels and 2 single-frame impulse hits
+  glare      stray light far beyond the paper's midnight: glow of --strength G (default 2)
+             times the 12-bit range at the Sun-facing edge, saturated moving, growing ghosts;
+             a mag 6 star (glare-empty: no star)
+
+--day --paper-schedule: the paper's stars (Hipparcos, V < 7) with TARGHIP under the stray light
+calibrated to Table 8 (giirs.simulate.schedule.paper_day; docs/simulator.md).
 
 Each sequence is written as <OUT>/<seqid>.fits (Rice tile-compressed uint16) or .npz, with
 its ground truth in <OUT>/<seqid>.truth.json (never inside the sequence file).
@@ -85,6 +92,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--day", action="store_true",
                    help="simulate a day: one sequence every --step-minutes of local solar time "
                    "over 24 h, stray-light strength from the local time")
+    p.add_argument("--paper-schedule", action="store_true",
+                   help="with --day: the paper's stars under the stray light calibrated to "
+                   "Table 8 (giirs.simulate.schedule.paper_day)")
     p.add_argument("--sample-data", type=Path, metavar="DIR",
                    help="(re)create the sample data set in DIR deterministically and exit "
                    "(no other option applies)")
@@ -122,6 +132,8 @@ def _check(args: argparse.Namespace) -> None:
         parser.error("--step-minutes applies to --day only")
     if args.day and args.count != 1:
         parser.error("--count does not apply to --day")
+    if args.paper_schedule and not args.day:
+        parser.error("--paper-schedule applies to --day only")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -145,7 +157,14 @@ def run(args: argparse.Namespace) -> int:
     )
     prepare_output_folder(args.out)
     name = "day" if args.day else args.preset
-    results = presets.make_preset(name, options)
+    if args.paper_schedule:
+        from giirs.simulate.schedule import paper_day
+
+        results = paper_day(args.date or presets.DEFAULT_DATE, step_minutes=args.step_minutes,
+                            seed=args.seed, sigma_n=4.0 if args.sigma_n is None else args.sigma_n,
+                            strength_scale=1.0 if args.strength is None else args.strength)
+    else:
+        results = presets.make_preset(name, options)
     paths = presets.write_outputs(results, args.out, args.format, echo=print)
     print(f"{len(paths)} sequence(s) in {args.out}", file=sys.stderr)
     return 0

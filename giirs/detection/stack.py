@@ -26,6 +26,7 @@ from giirs.detection.frame_checks import (
     track_evidence,
 )
 from giirs.detection.point_source import check_point_source
+from giirs.detection.sky_map import noise_ratio_map, saturation_guard
 from giirs.detection.stack_image import concentration, normalised_stack, stack_peaks
 from giirs.geometry import pixel_index
 from giirs.noise import exclusion_counts
@@ -98,10 +99,21 @@ def detect_stack(
     # Pad the stack by half a track: stars entering or leaving the frame have their t_ref
     # position outside the detector.
     pad = int(np.ceil(0.5 * abs(velocity) * float(np.ptp(times)))) + 1
+    # Under a changing sky a row summed over part of the frames (a track entering or leaving)
+    # holds the sky's trend, not zero: there only whole tracks are searched.
+    coverage = frames.shape[0] if local_background else config.min_visible_frames
     stack, norm, along_x = normalised_stack(frames, times, velocity, t_ref,
                                             config.highpass_px if local_background else None,
-                                            pad=pad, min_coverage=config.min_visible_frames,
+                                            pad=pad, min_coverage=coverage,
                                             pixel_sigma=max(sigma_pix, instrument.ROUNDING_SIGMA))
+    if local_background:
+        # Under a changing sky: the SNR against the local noise, none next to saturated
+        # structures (giirs.detection.sky_map), so that the candidates go to the dark sky.
+        rows = np.clip(np.arange(norm.shape[0]) - pad, 0, shape[0] - 1)
+        norm /= noise_ratio_map(frames, max(sigma_pix, instrument.ROUNDING_SIGMA))[rows]
+        guard = None if saturation is None else saturation_guard(frames, saturation)
+        if guard is not None:
+            norm[guard[rows]] = 0.0
     peaks = stack_peaks(norm, along_x, config.candidate_sigma, config.max_candidates,
                         config.min_separation_px)
     counts = exclusion_counts(frames.shape[0], n_s)

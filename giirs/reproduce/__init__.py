@@ -93,6 +93,7 @@ for _name in ("table2", "table5", "chapter"):
 register("limiting", "giirs.reproduce.limiting")
 # Paper Table 8 (in-orbit success by day and midnight) and the stronger stray light.
 register("table8", "giirs.reproduce.table8")
+register("straylight", "giirs.reproduce.straylight")
 # Chapter 2.4-2.5: centroiding methods and the pixel-frequency (S-curve) error.
 register("chapter-centroids", "giirs.reproduce.chapter_centroids")
 register("chapter-scurve", "giirs.reproduce.chapter_scurve")

@@ -98,9 +98,11 @@ def _is_true_track(star, truth: Truth) -> bool:
     return False
 
 
-def evaluate(sequence: Sequence, truth: Truth, method: str) -> Outcome:
-    """Run ``method`` on a simulated sequence and judge its result against the truth."""
-    result = process(sequence, method_config(method))
+def evaluate(sequence: Sequence, truth: Truth, method: str,
+             config: PipelineConfig | None = None) -> Outcome:
+    """Run ``method`` (or ``config``, recorded under the name ``method``) on a simulated
+    sequence and judge its result against the truth."""
+    result = process(sequence, config if config is not None else method_config(method))
     params = truth.params
     error = float("nan")
     identified = False
