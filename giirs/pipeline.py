@@ -33,6 +33,7 @@ import numpy as np
 from giirs import instrument
 from giirs.centroid import PHI_HALF_PX, correct_com_phase, track_com
 from giirs.detection import DetectionConfig, detect_lines, detect_stack, rejection_counts
+from giirs.detection.point_source import drift_consistency
 from giirs.detection.sky_map import target_obscured
 from giirs.fit import (
     FIT_ROW_MARGIN_PX,
@@ -308,6 +309,21 @@ def measure_track(
                            fallback)
 
 
+def _drift_rejection(m: StarMeasurement, config: PipelineConfig, velocity: float) -> str:
+    """The ``drift_consistency`` check on a measured track of the stack detector ("" when it
+    passes, is disabled, or the track is the paper's line detector's)."""
+    if m.candidate.detector != "stack" or "drift_consistency" not in config.detection.point_checks:
+        return ""
+    if m.psf is not None:
+        vx = float(m.psf.vx)
+        sigma = float(np.sqrt(max(float(m.psf.covariance[1, 1]), 0.0)))
+    elif m.lsf is not None:
+        vx, sigma = float(m.lsf.vx), float("nan")
+    else:
+        return ""
+    return drift_consistency(vx, sigma, velocity, config.detection.max_velocity_error)
+
+
 def _psf_rejection(psf: PsfTrackFit, seed: LineFit) -> str:
     """Why the PSF fit cannot stand ("" when it can): not converged, not finite, or moved
     ``PSF_MAX_SHIFT_PX`` or more from its seed."""
@@ -551,6 +567,7 @@ def _run(sequence: Sequence, config: PipelineConfig, recorder: Recorder) -> Sequ
         config = dataclasses.replace(
             config, psf=dataclasses.replace(config.psf, exposure=1.0 / sequence.frame_rate))
     reach = config.psf.half_width + FIT_ROW_MARGIN_PX  # how far the fit reaches past a track
+    dropped: dict[str, int] = {}  # accepted tracks dropped after their measurement
     for cand in accepted:
         # tracks whose fitted columns would overlap (same rows, within a region width in y)
         neighbours = tuple(o.y_ref for o in accepted if o is not cand
@@ -564,6 +581,12 @@ def _run(sequence: Sequence, config: PipelineConfig, recorder: Recorder) -> Sequ
         if m.lsf is None and m.psf is None:
             recorder.log(f"candidate at ({cand.x_ref:.1f}, {cand.y_ref:.1f}) dropped: fewer than "
                          "3 frames with a centre of mass", level="WARN")
+            continue
+        why = _drift_rejection(m, config, velocity)
+        if why:
+            recorder.log(f"candidate at ({cand.x_ref:.1f}, {cand.y_ref:.1f}) dropped: {why}",
+                         level="WARN")
+            dropped["drift_consistency"] = dropped.get("drift_consistency", 0) + 1
             continue
         k = len(stars)
         star = _star_result(m, times)
@@ -588,7 +611,7 @@ def _run(sequence: Sequence, config: PipelineConfig, recorder: Recorder) -> Sequ
     extra: dict[str, Any] = {
         "detector": config.detector,
         "n_candidates": len(candidates),
-        "rejected_candidates": rejection_counts(candidates),
+        "rejected_candidates": rejection_counts(candidates, dropped),
         "noise_sigma": sigma,
         "saturated_fraction": saturated,
         "expected_velocity": velocity,

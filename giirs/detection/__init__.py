@@ -49,6 +49,8 @@ REJECTION_NAMES: dict[str, str] = {
     "profile_width": "spot wider across the drift than the PSF (point_source check)",
     "flux_consistency": "per-frame flux not steady (point_source check)",
     "local_snr": "too faint against its own surroundings (point_source check)",
+    "drift_consistency": "measured trajectory not at the sidereal drift (point_source check, "
+                         "after the measurement)",
     "motion": "per-frame centres not moving at the sidereal drift, or not straight",
     "line_integral": "line detector: line integral below the fraction of the strongest",
     "line_coverage": "line detector: too few non-zero pixels along the line",
@@ -56,9 +58,10 @@ REJECTION_NAMES: dict[str, str] = {
 assert set(CHECKS) <= set(REJECTION_NAMES)
 
 
-def rejection_counts(candidates) -> dict[str, int]:
-    """Rejected candidates by the name of the test that rejected them (sorted by name)."""
-    counts: dict[str, int] = {}
+def rejection_counts(candidates, more: dict[str, int] | None = None) -> dict[str, int]:
+    """Rejected candidates by the name of the test that rejected them (sorted by name), plus
+    the counts ``more`` (tracks dropped after detection)."""
+    counts: dict[str, int] = dict(more or {})
     for c in candidates:
         if not c.accepted:
             name = c.check or "other"

@@ -18,6 +18,10 @@ with the check's name and reason, and the pipeline counts the rejections by name
     A star brings the same energy every frame. Per-frame fluxes whose median is not positive,
     or that scatter about it by more than :data:`MAX_FLUX_SCATTER` of the median while their
     chi-square per frame exceeds :data:`MAX_FLUX_CHI2`, are changing light.
+``drift_consistency`` (after the measurement, :func:`drift_consistency`)
+    The trajectory fitted to all frames must move at the sidereal drift (Eq. 2): along x
+    within ``DetectionConfig.max_velocity_error`` of V_x or within :data:`DRIFT_SIGMAS` of
+    the fit's own uncertainty. Light sliding along a steep, growing glow drifts otherwise.
 ``local_snr``
     The flux against the scatter of the track's own surroundings (the ring about its local
     background plane, frame by frame), not against the frame's typical noise: structured
@@ -37,7 +41,8 @@ from giirs.geometry import pixel_index
 
 __all__ = ["CHECKS", "SATURATED_RING_PX", "MAX_PROFILE_WIDTH_PX", "MAX_FLUX_SCATTER",
            "MAX_FLUX_CHI2", "MIN_LOCAL_SNR", "saturated_surroundings", "profile_width",
-           "flux_consistency", "local_snr", "check_point_source"]
+           "flux_consistency", "local_snr", "check_point_source", "DRIFT_SIGMAS",
+           "drift_consistency"]
 
 #: Inner and outer radius of the ring searched for saturated pixels, pixels: beyond 2.5 px a
 #: 0.3 px PSF (smeared 0.43 px along x) holds < 1e-15 of its light; 8 px reaches the edge of
@@ -55,6 +60,9 @@ MAX_FLUX_CHI2 = 4.0
 #: Smallest signal-to-noise ratio of the summed flux against the local scatter of the track's
 #: surroundings: the stack detector's robust threshold (0.8 x 6.5).
 MIN_LOCAL_SNR = 5.2
+#: A fitted drift this many of its standard deviations away from V_x (and more than the
+#: velocity tolerance) is no star's: a star's fit scatters by its sigma.
+DRIFT_SIGMAS = 5.0
 #: Half-size of the box cut around the track in every frame, pixels (holds the ring).
 _HALF = int(np.ceil(SATURATED_RING_PX[1]))
 
@@ -181,9 +189,32 @@ def local_snr(denoised: np.ndarray, x: np.ndarray, y: np.ndarray, origin: tuple[
             "structured light, not a detection")
 
 
-#: The checks in the order they run (names as in the module docstring).
+def drift_consistency(vx: float, sigma_vx: float, velocity: float, tolerance: float) -> str:
+    """Reason a fitted trajectory does not drift like a star ("" when it does).
+
+    Parameters
+    ----------
+    vx, sigma_vx : float
+        Fitted velocity along x and its standard deviation, pixels per second.
+    velocity : float
+        Expected drift V_x (Eq. 2), pixels per second.
+    tolerance : float
+        Allowed fractional difference (``DetectionConfig.max_velocity_error``).
+    """
+    if not (np.isfinite(vx) and velocity):
+        return ""
+    off = abs(vx - velocity)
+    sigma = sigma_vx if np.isfinite(sigma_vx) and sigma_vx > 0 else np.inf
+    if off > tolerance * abs(velocity) and off > DRIFT_SIGMAS * sigma:
+        return (f"fitted drift {vx:.2f} px/s is {off / sigma:.0f} sigma from the sidereal "
+                f"{velocity:.2f} px/s (limits {100 * tolerance:.0f} %, {DRIFT_SIGMAS:g} sigma)")
+    return ""
+
+
+#: The checks in the order they run (names as in the module docstring); the last runs on the
+#: measured trajectory, in the pipeline.
 CHECKS: tuple[str, ...] = ("saturated_surroundings", "profile_width", "flux_consistency",
-                           "local_snr")
+                           "local_snr", "drift_consistency")
 
 
 def check_point_source(
@@ -212,7 +243,7 @@ def check_point_source(
     }
     enabled = set(enabled)
     for name in CHECKS:
-        if name in enabled:
+        if name in enabled and name in tests:
             reason = tests[name]()
             if reason:
                 return name, reason

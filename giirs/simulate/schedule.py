@@ -5,7 +5,8 @@ all round the clock, and counts local 22:30-01:30 as "midnight" (Table 8). A sim
 here is one sequence every ``step_minutes`` of local solar time at the sub-satellite point
 (the full reproduction takes 3 minutes: 480 a day, an eighth of the paper's ~3,850), each
 sensing one of the paper's stars -- a Hipparcos star of the band, V < 7.0 and |Dec| <= 11.5
-deg (Table 2), with its catalogue magnitude and ``TARGHIP`` -- at a seeded place in the frame,
+deg (Table 2), alone in the field of view, with its catalogue magnitude and ``TARGHIP`` -- at
+a seeded place in the frame,
 under the calibrated stray light of its local time
 (:func:`giirs.simulate.straylight.calibrated_config`). The
 catalogue supplies the stars only (:func:`paper_stars`, imported when asked); the scene is
@@ -55,15 +56,36 @@ def is_midnight(local_time_h: float | np.ndarray) -> bool | np.ndarray:
     return bool(inside) if inside.ndim == 0 else inside
 
 
+#: A guide star is sensed alone: no other Hipparcos star to V = 7.5 within this many degrees
+#: (the frame's diagonal, 1.34 deg), so that the simulated scene -- the target alone -- is the
+#: field the catalogue predicts wherever in the frame the target is placed.
+ISOLATION_DEG = 1.35
+#: Faintest neighbour that counts for the isolation, V.
+ISOLATION_MAG = 7.5
+
+
 @functools.lru_cache(maxsize=1)
 def paper_stars() -> tuple[SkyStar, ...]:
-    """The paper's stars: Hipparcos stars of the band, V < 7.0, |Dec| <= 11.5 deg (Table 2),
-    double stars closer than 2 px merged (``giirs.reproduce.table2.merged_observable``)."""
-    from giirs.reproduce.table2 import merged_observable
+    """The paper's stars: Hipparcos stars of the band, V < 7.0, |Dec| <= 11.5 deg (Table 2,
+    ``giirs.reproduce.table2.merged_observable``), alone in the field of view
+    (:data:`ISOLATION_DEG`): the guide stars a one-star sensing schedule picks."""
+    from scipy.spatial import cKDTree
+
+    from giirs.reproduce.table2 import merged_observable, observable_stars
 
     ra, dec, mag, hip = merged_observable()
+    near = observable_stars(None, mag_limit=ISOLATION_MAG, dec_limit=11.5 + ISOLATION_DEG)
+
+    def unit(a: np.ndarray, d: np.ndarray) -> np.ndarray:
+        a, d = np.radians(a), np.radians(d)
+        return np.stack([np.cos(d) * np.cos(a), np.cos(d) * np.sin(a), np.sin(d)], axis=1)
+
+    chord = 2.0 * math.sin(math.radians(ISOLATION_DEG) / 2.0)
+    counts = np.array([len(n) for n in cKDTree(unit(near.ra, near.dec)).query_ball_point(
+        unit(ra, dec), chord)])
+    alone = counts <= 1  # itself (a merged pair counts its components: not alone)
     return tuple(SkyStar(float(a), float(d), float(m), id="S1", catalog_id=f"HIP {int(h)}")
-                 for a, d, m, h in zip(ra, dec, mag, hip, strict=True))
+                 for a, d, m, h, ok in zip(ra, dec, mag, hip, alone, strict=True) if ok)
 
 
 def _sequence(rng: np.random.Generator, stars: Seq[SkyStar], local_h: float, date: str,
