@@ -85,8 +85,8 @@ def test_no_false_track_on_star_free_glare(strength):
 
 
 def test_without_the_checks_glare_makes_false_tracks():
-    """The checks are what keeps these sequences clean (the ablation in small)."""
-    none = PipelineConfig(detection=DetectionConfig(point_checks=()))
+    """The checks and sky maps are what keeps these sequences clean (the ablation in small)."""
+    none = PipelineConfig(detection=DetectionConfig(point_checks=(), sky_maps=False))
     false = 0
     for seq, _ in glare_night(0.5, step_minutes=30.0, seed=0, stars=False):
         false += len(process(seq, none).stars)

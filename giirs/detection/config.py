@@ -59,6 +59,9 @@ class DetectionConfig:
     point_checks : tuple of str
         Stack detector: the point-source checks of :mod:`giirs.detection.point_source` that
         run (all by default; the stray-light ablation removes them one at a time).
+    sky_maps : bool
+        Stack detector under a changing sky: normalise the stack by the local noise and take
+        no candidate next to an extended saturated structure (:mod:`giirs.detection.sky_map`).
     """
 
     candidate_sigma: float = 5.0
@@ -77,6 +80,7 @@ class DetectionConfig:
     line_fraction: float = 0.5
     line_min_coverage: float = 0.5
     point_checks: tuple[str, ...] = CHECKS
+    sky_maps: bool = True
 
     def __post_init__(self) -> None:
         checks = tuple(self.point_checks)  # JSON gives a list

@@ -11,6 +11,9 @@ the sky changes during the sequence (``sky_level_varies``), fix that:
 :func:`noise_ratio_map`
     The local temporal noise over the frame's typical noise, per pixel (blocks of
     :data:`NOISE_BLOCK_PX`, never below 1): the stack's SNR is divided by it.
+
+Both are kept for the last cube they were made for (the detector and the target check of
+one sequence share them).
 :func:`saturation_guard`
     The pixels within :data:`GUARD_PX` of an extended saturated structure (a connected
     saturated area wider across the drift than a star's, :data:`STAR_SATURATED_WIDTH_PX`):
@@ -40,6 +43,19 @@ GUARD_PX = 8
 STAR_SATURATED_WIDTH_PX = 3
 
 
+_LAST: dict[str, tuple] = {}
+
+
+def _remembered(name: str, frames: np.ndarray, arg: float, make):
+    """``make()``, or its value for the same cube object and argument as the last call."""
+    last = _LAST.get(name)
+    if last is not None and last[0] is frames and last[1] == arg:
+        return last[2]
+    value = make()
+    _LAST[name] = (frames, arg, value)
+    return value
+
+
 def noise_ratio_map(frames: np.ndarray, pixel_sigma: float) -> np.ndarray:
     """Local temporal noise over ``pixel_sigma``, per pixel, at least 1.
 
@@ -52,8 +68,13 @@ def noise_ratio_map(frames: np.ndarray, pixel_sigma: float) -> np.ndarray:
 
     Returns
     -------
-    ndarray, shape (N_x, N_y), float32
+    ndarray, shape (N_x, N_y), float32 (do not modify: it is kept for the next call)
     """
+    return _remembered("noise", frames, pixel_sigma,
+                       lambda: _noise_ratio_map(frames, pixel_sigma))
+
+
+def _noise_ratio_map(frames: np.ndarray, pixel_sigma: float) -> np.ndarray:
     n_x, n_y = frames.shape[1:]
     sub = frames[::_SAMPLE, ::_SAMPLE, ::_SAMPLE].astype(np.float32)
     diff = np.abs(np.diff(sub, axis=0))  # frame differences: the fixed pattern cancels
@@ -76,11 +97,16 @@ def saturation_guard(frames: np.ndarray, saturation: float) -> np.ndarray | None
 
     Returns
     -------
-    ndarray of bool, shape (N_x, N_y), or None
+    ndarray of bool, shape (N_x, N_y), or None (do not modify: kept for the next call)
     """
-    sat = (frames >= saturation).any(axis=0)
-    if not sat.any():
+    return _remembered("guard", frames, saturation,
+                       lambda: _saturation_guard(frames, saturation))
+
+
+def _saturation_guard(frames: np.ndarray, saturation: float) -> np.ndarray | None:
+    if frames.max() < saturation:  # the usual case, a quicker pass than the comparison
         return None
+    sat = (frames >= saturation).any(axis=0)
     labels, n = ndimage.label(sat)
     extended = np.zeros(n + 1, bool)
     for k, sl in enumerate(ndimage.find_objects(labels), start=1):
@@ -88,8 +114,12 @@ def saturation_guard(frames: np.ndarray, saturation: float) -> np.ndarray | None
             extended[k] = True
     if not extended.any():
         return None
-    structure = extended[labels]
-    return ndimage.binary_dilation(structure, iterations=GUARD_PX)
+    structure = extended[labels].astype(np.uint8)
+    # a square of GUARD_PX around every pixel of the structures: two 1-D maximum filters
+    size = 2 * GUARD_PX + 1
+    near = ndimage.maximum_filter1d(ndimage.maximum_filter1d(structure, size, axis=0), size,
+                                    axis=1)
+    return near.astype(bool)
 
 
 

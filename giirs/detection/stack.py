@@ -106,7 +106,7 @@ def detect_stack(
                                             config.highpass_px if local_background else None,
                                             pad=pad, min_coverage=coverage,
                                             pixel_sigma=max(sigma_pix, instrument.ROUNDING_SIGMA))
-    if local_background:
+    if local_background and config.sky_maps:
         # Under a changing sky: the SNR against the local noise, none next to saturated
         # structures (giirs.detection.sky_map), so that the candidates go to the dark sky.
         rows = np.clip(np.arange(norm.shape[0]) - pad, 0, shape[0] - 1)

@@ -3,7 +3,9 @@
 For every strength G of the glare setting (:mod:`giirs.simulate.glare`) star-free sequences
 and sequences with one of the paper's stars (:func:`giirs.simulate.schedule.glare_night`) go
 through our pipeline with all the point-source checks of :mod:`giirs.detection.point_source`,
-with each one removed in turn, and with none. The table gives, per strength and
+with each one removed in turn, with none, and without the stack detector's sky maps
+(:mod:`giirs.detection.sky_map`: the SNR against the local noise, no candidates next to
+extended saturated structures). The table gives, per strength and
 configuration, the false star tracks (reported stars that are no true star) on the star-free
 sequences, the wrong centroids (status ok, target more than 0.5 px off) and the execution
 success on the sequences with a star, and the printed goals: no false star track on the
@@ -31,7 +33,8 @@ from giirs.simulate.schedule import glare_night
 __all__ = ["VARIANTS", "variant_config", "run"]
 
 #: The configurations compared: all checks, each removed in turn, none.
-VARIANTS: tuple[str, ...] = ("all checks", *(f"without {c}" for c in CHECKS), "no checks")
+VARIANTS: tuple[str, ...] = ("all checks", *(f"without {c}" for c in CHECKS), "no checks",
+                             "all checks, no sky maps", "no checks, no sky maps")
 #: Goal on the wrong centroids with all checks, percent of the sequences with a star.
 MAX_WRONG_PCT = 0.5
 #: Record version of the cached rows.
@@ -42,7 +45,11 @@ SMALL_STEP, FULL_STEP = 20.0, 6.0
 
 
 def variant_config(variant: str) -> PipelineConfig:
-    """Our pipeline with the point-source checks of ``variant`` (:data:`VARIANTS`)."""
+    """Our pipeline with the point-source checks of ``variant`` (:data:`VARIANTS`); "no sky
+    maps": without the local-noise SNR and the saturation guard of the stack detector
+    (``giirs.detection.sky_map``)."""
+    maps = not variant.endswith(", no sky maps")
+    variant = variant.removesuffix(", no sky maps")
     if variant == "all checks":
         checks = CHECKS
     elif variant == "no checks":
@@ -51,7 +58,7 @@ def variant_config(variant: str) -> PipelineConfig:
         checks = tuple(c for c in CHECKS if c != variant[8:])
     else:
         raise ValueError(f"unknown variant {variant!r}; choose from {VARIANTS}")
-    return PipelineConfig(detection=DetectionConfig(point_checks=checks))
+    return PipelineConfig(detection=DetectionConfig(point_checks=checks, sky_maps=maps))
 
 
 @dataclasses.dataclass(frozen=True)
