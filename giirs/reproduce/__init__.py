@@ -94,6 +94,7 @@ register("limiting", "giirs.reproduce.limiting")
 # Paper Table 8 (in-orbit success by day and midnight) and the stronger stray light.
 register("table8", "giirs.reproduce.table8")
 register("straylight", "giirs.reproduce.straylight")
+register("table8-calibration", "giirs.reproduce.table8_calibration")
 # Chapter 2.4-2.5: centroiding methods and the pixel-frequency (S-curve) error.
 register("chapter-centroids", "giirs.reproduce.chapter_centroids")
 register("chapter-scurve", "giirs.reproduce.chapter_scurve")

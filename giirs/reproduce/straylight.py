@@ -96,9 +96,11 @@ def _decode(doc: object) -> list[dict]:
 
 
 def run(*, full: bool = False, seed: int = 0, out_dir: Path | None = None,
-        progress: bool = True, workers: int | None = None) -> Reproduction:
-    """The stray-light ablation (module docstring)."""
-    step = FULL_STEP if full else SMALL_STEP
+        progress: bool = True, workers: int | None = None,
+        step: float | None = None) -> Reproduction:
+    """The stray-light ablation (module docstring); ``step`` (minutes between a night's
+    sequences) overrides the sample's."""
+    step = float(step or (FULL_STEP if full else SMALL_STEP))
     nights = [(g, stars, step, seed) for g in GLARE_STRENGTHS for stars in (False, True)]
     known: dict[str, list[dict]] = {}
     path = key = None
