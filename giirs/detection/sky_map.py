@@ -28,7 +28,8 @@ from scipy import ndimage
 from giirs.robust import row_medians
 
 __all__ = ["NOISE_BLOCK_PX", "GUARD_PX", "STAR_SATURATED_WIDTH_PX", "OBSCURED_NOISE_RATIO",
-           "noise_ratio_map", "saturation_guard", "target_obscured"]
+           "DARK_PERCENTILE", "noise_ratio_map", "dark_sky_sigma", "saturation_guard",
+           "target_obscured"]
 
 #: Side of the blocks of the noise map, pixels: the glow changes over tens of pixels, and a
 #: block of 8 x 8 sampled pixels (every other one) over 23 frame differences pins the noise.
@@ -71,10 +72,17 @@ def noise_ratio_map(frames: np.ndarray, pixel_sigma: float) -> np.ndarray:
     ndarray, shape (N_x, N_y), float32 (do not modify: it is kept for the next call)
     """
     return _remembered("noise", frames, pixel_sigma,
-                       lambda: _noise_ratio_map(frames, pixel_sigma))
+                       lambda: _noise_ratio_map(frames, pixel_sigma))[0]
 
 
-def _noise_ratio_map(frames: np.ndarray, pixel_sigma: float) -> np.ndarray:
+def dark_sky_sigma(frames: np.ndarray, pixel_sigma: float) -> float:
+    """The noise of the darkest sky of the frame, counts: the :data:`DARK_PERCENTILE` of the
+    noise map's blocks (what a star away from the stray light sees)."""
+    return _remembered("noise", frames, pixel_sigma,
+                       lambda: _noise_ratio_map(frames, pixel_sigma))[1]
+
+
+def _noise_ratio_map(frames: np.ndarray, pixel_sigma: float) -> tuple[np.ndarray, float]:
     n_x, n_y = frames.shape[1:]
     sub = frames[::_SAMPLE, ::_SAMPLE, ::_SAMPLE].astype(np.float32)
     diff = np.abs(np.diff(sub, axis=0))  # frame differences: the fixed pattern cancels
@@ -89,7 +97,9 @@ def _noise_ratio_map(frames: np.ndarray, pixel_sigma: float) -> np.ndarray:
     full = np.repeat(np.repeat(ratio, NOISE_BLOCK_PX, axis=0), NOISE_BLOCK_PX, axis=1)
     full = np.pad(full, ((0, max(n_x - full.shape[0], 0)), (0, max(n_y - full.shape[1], 0))),
                   mode="edge")
-    return full[:n_x, :n_y].astype(np.float32)
+    lit = sigma[sigma > 0]  # a saturated block does not change at all
+    dark = float(np.percentile(lit, DARK_PERCENTILE)) if lit.size else 0.0
+    return full[:n_x, :n_y].astype(np.float32), max(dark, 1e-6)
 
 
 def saturation_guard(frames: np.ndarray, saturation: float) -> np.ndarray | None:
@@ -124,8 +134,12 @@ def _saturation_guard(frames: np.ndarray, saturation: float) -> np.ndarray | Non
 
 
 #: The target counts as under stray light where the local noise is at least this many times
-#: the frame's typical noise (a mag 6.5 star needs ~3x less noise to be detected there).
+#: the darkest sky's (a star of V 6.5 detected at 10 sigma in the dark sky is at ~3 sigma,
+#: below the detection limit, under 3 times the noise).
 OBSCURED_NOISE_RATIO = 3.0
+#: Percentile of the noise map's blocks taken as the darkest sky's noise (lens-hood corners,
+#: where the glow is shaded too, lie below it).
+DARK_PERCENTILE = 10.0
 
 
 def target_obscured(frames: np.ndarray, x: np.ndarray, y: np.ndarray, pixel_sigma: float,
@@ -155,8 +169,9 @@ def target_obscured(frames: np.ndarray, x: np.ndarray, y: np.ndarray, pixel_sigm
         if guard is not None and guard[i, j].any():
             return (f"the predicted track passes within {GUARD_PX} px of a saturated "
                     "stray-light structure")
-    ratio = float(noise_ratio_map(frames, pixel_sigma)[i, j].max())
+    local = float(noise_ratio_map(frames, pixel_sigma)[i, j].max()) * pixel_sigma
+    ratio = local / dark_sky_sigma(frames, pixel_sigma)
     if ratio >= OBSCURED_NOISE_RATIO:
-        return (f"stray light at the predicted track: local noise {ratio:.1f} x the frame's "
-                f"(limit {OBSCURED_NOISE_RATIO:g})")
+        return (f"stray light at the predicted track: local noise {local:.0f} counts, "
+                f"{ratio:.1f} x the darkest sky's (limit {OBSCURED_NOISE_RATIO:g})")
     return ""
