@@ -175,9 +175,14 @@ def local_snr(denoised: np.ndarray, x: np.ndarray, y: np.ndarray, origin: tuple[
     box = _boxes(denoised, x - origin[0], y - origin[1], 3).reshape(len(x), -1)
     vals = box[:, ring.ravel()]
     # The scatter of the ring about its own median, frame by frame (a plane's residual would
-    # be a little smaller; the median keeps out the odd bright pixel).
-    med = np.nanmedian(vals, axis=1, keepdims=True) if np.isfinite(vals).any() else vals
-    spread = 1.4826 * np.nanmedian(np.abs(vals - med), axis=1)
+    # be a little smaller; the median keeps out the odd bright pixel). Frames whose ring lies
+    # off the region have none.
+    spread = np.full(len(vals), np.nan)
+    some = np.isfinite(vals).any(axis=1)
+    if some.any():
+        v = vals[some]
+        med = np.nanmedian(v, axis=1, keepdims=True)
+        spread[some] = 1.4826 * np.nanmedian(np.abs(v - med), axis=1)
     good = np.isfinite(flux) & np.isfinite(spread)
     if good.sum() < 3:
         return ""

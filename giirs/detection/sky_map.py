@@ -85,7 +85,10 @@ def dark_sky_sigma(frames: np.ndarray, pixel_sigma: float) -> float:
 def _noise_ratio_map(frames: np.ndarray, pixel_sigma: float) -> tuple[np.ndarray, float]:
     n_x, n_y = frames.shape[1:]
     sub = frames[::_SAMPLE, ::_SAMPLE, ::_SAMPLE].astype(np.float32)
-    diff = np.abs(np.diff(sub, axis=0))  # frame differences: the fixed pattern cancels
+    diff = np.diff(sub, axis=0)  # frame differences: the fixed pattern cancels
+    # ... and the sky's steady growth is their mean per pixel: it is no noise
+    diff -= diff.mean(axis=0)
+    np.abs(diff, out=diff)
     b = NOISE_BLOCK_PX // _SAMPLE
     nbx, nby = max(diff.shape[1] // b, 1), max(diff.shape[2] // b, 1)
     cut = diff[:, : nbx * b, : nby * b]  # whole blocks; the last rows repeat the edge block
