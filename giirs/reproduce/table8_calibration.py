@@ -102,7 +102,6 @@ def run(*, full: bool = False, seed: int = 0, out_dir: Path | None = None,
     notes = (f"{n} sequences per strength (the paper's stars, sigma_n = 4, seed {seed}). "
              f"Fitted s(t) = p / (1 + (dt / w)^2): p = {p:.4f}, w = {w:.2f} h, giving "
              f"{100 * m:.1f} % at midnight and {100 * d:.2f} % by day; in use: p = "
-             f"{CALIBRATED_PEAK:g}, w = {CALIBRATED_WIDTH_H:g} h (from 60 sequences per "
-             "strength, 200 at s = 0).")
+             f"{CALIBRATED_PEAK:g}, w = {CALIBRATED_WIDTH_H:g} h (the --full fit, seed 0).")
     return Reproduction("table8-calibration", "Table 8 calibration: the paper's method's "
                         "success against the stray-light strength", table, notes)

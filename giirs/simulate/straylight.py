@@ -46,16 +46,16 @@ __all__ = [
 ]
 
 #: Table 8 calibration (docs/simulator.md, "Calibration to Table 8"): the strength at local
-#: midnight (glow amplitude 0.0134 x 6000 = 80 counts at the source, growing 38 % over a
+#: midnight (glow amplitude 0.0147 x 6000 = 88 counts at the source, growing 38 % over a
 #: sequence) and the half width of its Lorentzian fall-off with the time from midnight, hours.
-#: Fitted so that our implementation of the paper's method succeeds 72.5 % of the time in
-#: 22:30-01:30 and 98.5 % outside (the middle of Table 8's ranges), from its measured success
-#: against strength.
-CALIBRATED_PEAK = 0.0134
-CALIBRATED_WIDTH_H = 4.69
+#: Fitted (``giirs reproduce table8-calibration --full``) so that our implementation of the
+#: paper's method succeeds 72.5 % of the time in 22:30-01:30 and 98.5 % outside (the middles
+#: of Table 8's ranges), from its measured success against strength.
+CALIBRATED_PEAK = 0.0147
+CALIBRATED_WIDTH_H = 4.10
 #: Width of the saturated band at the Sun-facing (low-y) edge at calibrated midnight, pixels
 #: (1.8 % of the frame; the paper gives no figure), narrowing to none where the strength falls
-#: to half its peak (4.7 h from midnight); static within a sequence, so Eq. 4 removes it and
+#: to half its peak (4.1 h from midnight); static within a sequence, so Eq. 4 removes it and
 #: it costs only the stars under it.
 MIDNIGHT_RIM_PX = 6.0
 
