@@ -31,11 +31,11 @@ __all__ = ["NOISE_BLOCK_PX", "GUARD_PX", "STAR_SATURATED_WIDTH_PX", "OBSCURED_NO
            "DARK_PERCENTILE", "noise_ratio_map", "dark_sky_sigma", "saturation_guard",
            "target_obscured"]
 
-#: Side of the blocks of the noise map, pixels: the glow changes over tens of pixels, and a
-#: block of 8 x 8 sampled pixels (every other one) over 23 frame differences pins the noise.
+#: Side of the blocks of the noise map, pixels: the glow changes over tens of pixels.
 NOISE_BLOCK_PX = 16
-#: Sampling step of the noise map's pixels and frame differences (cost: ~1/4 of a cube pass).
-_SAMPLE = 2
+#: Sampling steps of the noise map's frames and pixels: every other frame, every 4th pixel
+#: along x and y (a 16 x 16 block keeps 16 pixels x 11 differences; cost ~1/30 of the cube).
+_FRAME_STEP, _SAMPLE = 2, 4
 #: Distance from an extended saturated structure within which no candidate is taken, pixels:
 #: its changing edge leaves signal there; as ``point_source.SATURATED_RING_PX`` (outer).
 GUARD_PX = 8
@@ -84,7 +84,7 @@ def dark_sky_sigma(frames: np.ndarray, pixel_sigma: float) -> float:
 
 def _noise_ratio_map(frames: np.ndarray, pixel_sigma: float) -> tuple[np.ndarray, float]:
     n_x, n_y = frames.shape[1:]
-    sub = frames[::_SAMPLE, ::_SAMPLE, ::_SAMPLE].astype(np.float32)
+    sub = frames[::_FRAME_STEP, ::_SAMPLE, ::_SAMPLE].astype(np.float32)
     diff = np.diff(sub, axis=0)  # frame differences: the fixed pattern cancels
     # ... and the sky's steady growth is their mean per pixel: it is no noise
     diff -= diff.mean(axis=0)
