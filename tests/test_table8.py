@@ -97,3 +97,22 @@ def test_cli_reproduce_table8(tmp_path, monkeypatch, capsys):
     assert main(["reproduce", "table8", "--out", str(tmp_path), "--no-progress"]) == 0
     out = capsys.readouterr().out
     assert "Table 8" in out and "98.25" in out and (tmp_path / "table8.csv").exists()
+
+
+def test_cli_simulates_the_paper_schedule_and_glare(tmp_path):
+    from giirs import read_sequence
+    from giirs.truth import read_truth, truth_path_for
+
+    assert main(["simulate", "--day", "--paper-schedule", "--step-minutes", "720",
+                 "--out", str(tmp_path / "day")]) == 0
+    paths = sorted((tmp_path / "day").glob("*.fits"))
+    assert [p.name for p in paths] == ["2017-04-12_0000.fits", "2017-04-12_1200.fits"]
+    assert read_sequence(paths[0]).target_hip is not None
+    assert read_truth(truth_path_for(paths[0])).params["midnight"] is True
+    assert main(["simulate", "glare-empty", "--strength", "1.5", "--out",
+                 str(tmp_path / "g")]) == 0
+    truth = read_truth(truth_path_for(tmp_path / "g" / "glare_empty.fits"))
+    assert truth.params["glare_strength"] == 1.5 and truth.stars == ()
+    with pytest.raises(SystemExit) as exc:
+        main(["simulate", "single", "--paper-schedule", "--out", str(tmp_path)])
+    assert exc.value.code == 2
