@@ -38,6 +38,7 @@ from collections.abc import Callable, Iterable
 import numpy as np
 
 from giirs.geometry import pixel_index
+from giirs.robust import row_medians
 
 __all__ = ["CHECKS", "SATURATED_RING_PX", "MAX_PROFILE_WIDTH_PX", "MAX_FLUX_SCATTER",
            "MAX_FLUX_CHI2", "MIN_LOCAL_SNR", "saturated_surroundings", "profile_width",
@@ -178,11 +179,14 @@ def local_snr(denoised: np.ndarray, x: np.ndarray, y: np.ndarray, origin: tuple[
     # be a little smaller; the median keeps out the odd bright pixel). Frames whose ring lies
     # off the region have none.
     spread = np.full(len(vals), np.nan)
-    some = np.isfinite(vals).any(axis=1)
-    if some.any():
-        v = vals[some]
-        med = np.nanmedian(v, axis=1, keepdims=True)
-        spread[some] = 1.4826 * np.nanmedian(np.abs(v - med), axis=1)
+    finite = np.isfinite(vals)
+    whole = finite.all(axis=1)  # the usual case, done together (np.nanmedian is slow)
+    if whole.any():
+        v = vals[whole]
+        spread[whole] = 1.4826 * row_medians(np.abs(v - row_medians(v)[:, None]))
+    for k in np.flatnonzero(finite.any(axis=1) & ~whole):  # rings cut by the region's edge
+        v = vals[k][finite[k]]
+        spread[k] = 1.4826 * float(np.median(np.abs(v - np.median(v))))
     good = np.isfinite(flux) & np.isfinite(spread)
     if good.sum() < 3:
         return ""
