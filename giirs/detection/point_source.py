@@ -93,7 +93,14 @@ def saturated_surroundings(frames: np.ndarray, x: np.ndarray, y: np.ndarray,
     saturation : float or None
         Saturation level, counts (None: the check passes).
     """
-    if saturation is None:
+    if saturation is None or not np.isfinite(x).any():
+        return ""
+    # the usual case first: nothing saturated in the box around the whole track
+    i0 = max(int(np.nanmin(x)) - _HALF - 1, 0)
+    i1 = int(np.nanmax(x)) + _HALF + 2
+    j0 = max(int(np.nanmin(y)) - _HALF - 1, 0)
+    j1 = int(np.nanmax(y)) + _HALF + 2
+    if frames[:, i0:i1, j0:j1].max(initial=0) < saturation:
         return ""
     box = _boxes(frames, x, y, _HALF)
     off = np.arange(-_HALF, _HALF + 1, dtype=float)
