@@ -147,3 +147,14 @@ def test_checks_are_configurable_and_validated():
         DetectionConfig(point_checks=("nope",))
     cfg = PipelineConfig.from_dict(PipelineConfig().to_dict())
     assert cfg == PipelineConfig()
+
+
+def test_a_target_under_saturated_glare_is_rejected_with_the_reason():
+    seen = 0
+    for seq, truth in glare_night(2.0, step_minutes=30.0, seed=0):
+        i, j = int(round(truth.stars[0].x[12])), int(round(truth.stars[0].y[12]))
+        if (seq.frames[12, i - 1: i + 2, j - 1: j + 2] >= instrument.SATURATION_COUNTS).all():
+            result = process(seq)
+            assert result.status == "rejected" and "saturated stray-light" in result.reason
+            seen += 1
+    assert seen >= 2
