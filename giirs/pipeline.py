@@ -32,7 +32,9 @@ import numpy as np
 
 from giirs import instrument
 from giirs.centroid import PHI_HALF_PX, correct_com_phase, track_com
-from giirs.detection import DetectionConfig, detect_lines, detect_stack
+from giirs.detection import DetectionConfig, detect_lines, detect_stack, rejection_counts
+from giirs.detection.point_source import drift_consistency
+from giirs.detection.sky_map import target_obscured
 from giirs.fit import (
     FIT_ROW_MARGIN_PX,
     LineFit,
@@ -44,7 +46,7 @@ from giirs.fit import (
 from giirs.fusion import fuse
 from giirs.geometry import on_detector, pixel_index
 from giirs.noise import exclusion_masks, global_mask, remove_fixed_noise
-from giirs.noise_stats import estimate_pixel_noise, temporal_noise_sigma
+from giirs.noise_stats import estimate_pixel_noise, sky_level_varies, temporal_noise_sigma
 from giirs.recorder import NullRecorder, Recorder
 from giirs.result import FramePosition, SequenceResult, StarResult
 from giirs.segment import PAPER_ALPHA, segment, segmentation_thresholds
@@ -311,6 +313,21 @@ def measure_track(
                            fallback)
 
 
+def _drift_rejection(m: StarMeasurement, config: PipelineConfig, velocity: float) -> str:
+    """The ``drift_consistency`` check on a measured track of the stack detector ("" when it
+    passes, is disabled, or the track is the paper's line detector's)."""
+    if m.candidate.detector != "stack" or "drift_consistency" not in config.detection.point_checks:
+        return ""
+    if m.psf is not None:
+        vx = float(m.psf.vx)
+        sigma = float(np.sqrt(max(float(m.psf.covariance[1, 1]), 0.0)))
+    elif m.lsf is not None:
+        vx, sigma = float(m.lsf.vx), float("nan")
+    else:
+        return ""
+    return drift_consistency(vx, sigma, velocity, config.detection.max_velocity_error)
+
+
 def _psf_rejection(psf: PsfTrackFit, seed: LineFit) -> str:
     """Why the PSF fit cannot stand ("" when it can): not converged, not finite, or moved
     ``PSF_MAX_SHIFT_PX`` or more from its seed."""
@@ -563,6 +580,7 @@ def _run(sequence: Sequence, config: PipelineConfig, recorder: Recorder) -> Sequ
     # the PSF fit's chi-square test needs sigma to a fraction of a per cent (its docstring)
     fit_sigma = (max(temporal_noise_sigma(frames), instrument.ROUNDING_SIGMA)
                  if accepted and config.refine == "psf" else None)
+    dropped: dict[str, int] = {}  # accepted tracks dropped after their measurement
     for cand in accepted:
         # tracks whose fitted columns would overlap (same rows, within a region width in y)
         neighbours = tuple(o.y_ref for o in accepted if o is not cand
@@ -577,6 +595,12 @@ def _run(sequence: Sequence, config: PipelineConfig, recorder: Recorder) -> Sequ
         if m.lsf is None and m.psf is None:
             recorder.log(f"candidate at ({cand.x_ref:.1f}, {cand.y_ref:.1f}) dropped: fewer than "
                          "3 frames with a centre of mass", level="WARN")
+            continue
+        why = _drift_rejection(m, config, velocity)
+        if why:
+            recorder.log(f"candidate at ({cand.x_ref:.1f}, {cand.y_ref:.1f}) dropped: {why}",
+                         level="WARN")
+            dropped["drift_consistency"] = dropped.get("drift_consistency", 0) + 1
             continue
         k = len(stars)
         star = _star_result(m, times)
@@ -601,11 +625,19 @@ def _run(sequence: Sequence, config: PipelineConfig, recorder: Recorder) -> Sequ
     extra: dict[str, Any] = {
         "detector": config.detector,
         "n_candidates": len(candidates),
+        "rejected_candidates": rejection_counts(candidates, dropped),
         "noise_sigma": sigma,
         "saturated_fraction": saturated,
         "expected_velocity": velocity,
     }
     status, reason, target = _select_target(sequence, stars, config, recorder, extra)
+    if status != "ok" and sequence.target_xy is not None and sky_level_varies(frames, sigma):
+        # No target under a changing sky: say so when stray light covers where it should be.
+        x_t = sequence.target_xy[0] + velocity * (times - times[0])
+        why = target_obscured(frames, x_t, np.full_like(x_t, sequence.target_xy[1]), sigma,
+                              config.saturation)
+        if why:
+            status, reason, target = "rejected", f"{why}; {reason}", None
     recorder.log(f"status {status}" + (f": {reason}" if reason else ""),
                  level="INFO" if status == "ok" else "WARN")
     return SequenceResult(sequence.seq_id, status, reason, target, tuple(stars), extra)
