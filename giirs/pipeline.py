@@ -291,21 +291,36 @@ def measure_track(
         below = [0.5 * (y_c + y) for y in neighbours_y if y < y_c]
         above = [0.5 * (y_c + y) for y in neighbours_y if y > y_c]
         limits = (max(below, default=-np.inf), min(above, default=np.inf))
-        try:
-            psf = fit_track_psf(roi.cut(frames), times, seed, origin=roi.origin,
-                                noise_sigma=noise_sigma if fit_noise_sigma is None
-                                else fit_noise_sigma, config=config.psf, frames_mask=visible,
-                                saturation=config.saturation,
-                                y_limits=None if limits == (-np.inf, np.inf) else limits)
-            fallback = _psf_rejection(psf, seed)
-        except np.linalg.LinAlgError as exc:
-            fallback = f"PSF fit failed in its linear algebra ({exc})"
-        except ValueError as exc:
-            fallback = f"PSF fit impossible: {exc}"
-        if fallback:
+        # A free width can run off on an extended structure (stray light): the width held at
+        # the configured value is then the model to try before giving up on the PSF fit.
+        attempts = [config.psf]
+        if config.psf.psf_mode != "fixed":
+            attempts.append(dataclasses.replace(config.psf, psf_mode="fixed"))
+        reasons = []
+        for attempt in attempts:
+            try:
+                psf = fit_track_psf(roi.cut(frames), times, seed, origin=roi.origin,
+                                    noise_sigma=noise_sigma if fit_noise_sigma is None
+                                    else fit_noise_sigma, config=attempt, frames_mask=visible,
+                                    saturation=config.saturation,
+                                    y_limits=None if limits == (-np.inf, np.inf) else limits)
+                why = _psf_rejection(psf, seed)
+            except np.linalg.LinAlgError as exc:
+                why = f"PSF fit failed in its linear algebra ({exc})"
+            except ValueError as exc:
+                why = f"PSF fit impossible: {exc}"
+            if not why:
+                break
+            reasons.append(why if attempt is config.psf
+                           else f"with the width held at {attempt.sigma_psf:g} px: {why}")
+        fallback = "; ".join(reasons)
+        if why:
             psf = None
             fallback += ("; the line fit (Eq. 13-14) stands" if lsf is not None
                          else "; the detector's track stands")
+        elif reasons:
+            fallback += f"; the fit with the width held at {config.psf.sigma_psf:g} px stands"
+            method = "psf"
         else:
             method = "psf"
     x, y = (psf if method == "psf" else lsf if lsf is not None else seed).at(times)

@@ -361,5 +361,28 @@ def test_psf_fit_that_moves_too_far_or_fails_says_so(monkeypatch):
         reasons, warned = _fallbacks(result, rec)
         assert result.stars[0].extra["method"] == "lsf"
         stands = r"; the line fit \(Eq. 13-14\) stands"
-        assert re.fullmatch(pattern + stands, reasons[0]), reasons[0]
+        # the default estimates the width, so the fit is tried again with the width held
+        held = r"; with the width held at 0\.3 px: "
+        assert re.fullmatch(pattern + held + pattern + stands, reasons[0]), reasons[0]
         assert f"star 0: {reasons[0]}" in warned
+
+
+def test_a_runaway_width_estimate_falls_back_to_the_held_width(monkeypatch):
+    """A free-width fit that leaves its seed is retried with the width held (not the line fit),
+    and the record says so."""
+    seq, truth = scene([PixelStar(122.8, 165.37, 5.0)], sigma_n=4.0, seed=3)
+    fit_track_psf = pipeline.fit_track_psf
+
+    def runaway(*args, config, **kw):
+        fit = fit_track_psf(*args, config=config, **kw)
+        return fit if config.psf_mode == "fixed" else dataclasses.replace(fit, y0=fit.y0 + 3.5)
+
+    monkeypatch.setattr(pipeline, "fit_track_psf", runaway)
+    result = process(seq)
+    [star] = result.stars
+    assert star.extra["method"] == "psf"
+    assert re.fullmatch(r"PSF fit moved .* px from its seed \(limit 3 px\); the fit with the "
+                        r"width held at 0\.3 px stands", star.extra["fit_fallback"])
+    x, y = star.fit.at(seq.times)
+    tx, ty = np.asarray(truth.stars[0].x), np.asarray(truth.stars[0].y)
+    assert np.max(np.hypot(x - tx, y - ty)) < 0.1
