@@ -13,9 +13,11 @@ Input
 Stages (plain functions, arrays in and out)
     ``noise`` (Eq. 1, 4, 5) and ``noise_stats``, ``segment`` (Eq. 6-7), ``fusion`` (Eq. 8 and
     the co-moving stack), ``detection`` (stack and line detectors, frame checks), ``tracks``
-    (candidates and their evidence), ``centroid`` (Eq. 12), ``fit`` (Eq. 13-14 line fit and
-    the trajectory-constrained PSF fit) with ``psf`` and ``robust``, ``field`` and
-    ``recognition`` (which catalogue star is which), ``navigation`` (offsets to the catalogue).
+    (candidates and their evidence), ``centroid`` (Eq. 12), ``measure`` (one track's centres,
+    line fit and PSF fit), ``fit`` (the fits: ``line_fit`` for Eq. 13-14, the trajectory-
+    constrained PSF fit on ``track_model``, with ``psf``, ``misfit`` and ``robust``),
+    ``psf_calibration`` (PSF widths from many sequences), ``field`` and ``recognition`` (which
+    catalogue star is which), ``navigation`` (offsets to the catalogue).
 Composition and output
     ``pipeline`` (``process``: sequence in, result out), ``recorder`` (the hook that sees every
     intermediate; Rerun lives only in the top-level ``viz`` package), ``result`` (the record of

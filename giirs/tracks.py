@@ -127,7 +127,7 @@ class RegionOfInterest:
 
 @dataclasses.dataclass(frozen=True)
 class TrackEvidence:
-    """The stack detector's per-track work, handed on to ``giirs.pipeline.measure_track``.
+    """The stack detector's per-track work, handed on to ``giirs.measure.measure_track``.
 
     Attributes
     ----------

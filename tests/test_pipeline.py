@@ -7,7 +7,7 @@ import re
 import numpy as np
 import pytest
 
-from giirs import pipeline
+from giirs import measure, pipeline
 from giirs.pipeline import PipelineConfig, process
 from giirs.recorder import MemoryRecorder
 from giirs.simulate import BackgroundConfig, PixelStar, multi_star_scene
@@ -337,7 +337,7 @@ def test_psf_fit_that_does_not_converge_says_so_in_the_record_and_the_log():
 
 def test_psf_fit_that_moves_too_far_or_fails_says_so(monkeypatch):
     seq, _ = scene([PixelStar(122.8, 165.37, 5.0)], sigma_n=4.0, seed=3)
-    fit_track_psf = pipeline.fit_track_psf
+    fit_track_psf = measure.fit_track_psf
 
     def moved(*args, **kw):  # the fit lands on another spot, 3.5 px away along y
         fit = fit_track_psf(*args, **kw)
@@ -355,7 +355,7 @@ def test_psf_fit_that_moves_too_far_or_fails_says_so(monkeypatch):
                 singular: r"PSF fit failed in its linear algebra \(Singular matrix\)",
                 no_room: r"PSF fit impossible: columns \d+\.\.\d+ leave no room for the fit"}
     for replacement, pattern in expected.items():
-        monkeypatch.setattr(pipeline, "fit_track_psf", replacement)
+        monkeypatch.setattr(measure, "fit_track_psf", replacement)
         rec = MemoryRecorder()
         result = process(seq, recorder=rec)
         reasons, warned = _fallbacks(result, rec)
@@ -371,13 +371,13 @@ def test_a_runaway_width_estimate_falls_back_to_the_held_width(monkeypatch):
     """A free-width fit that leaves its seed is retried with the width held (not the line fit),
     and the record says so."""
     seq, truth = scene([PixelStar(122.8, 165.37, 5.0)], sigma_n=4.0, seed=3)
-    fit_track_psf = pipeline.fit_track_psf
+    fit_track_psf = measure.fit_track_psf
 
     def runaway(*args, config, **kw):
         fit = fit_track_psf(*args, config=config, **kw)
         return fit if config.psf_mode == "fixed" else dataclasses.replace(fit, y0=fit.y0 + 3.5)
 
-    monkeypatch.setattr(pipeline, "fit_track_psf", runaway)
+    monkeypatch.setattr(measure, "fit_track_psf", runaway)
     result = process(seq)
     [star] = result.stars
     assert star.extra["method"] == "psf"
