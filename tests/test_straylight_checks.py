@@ -130,6 +130,32 @@ def test_profile_width_tells_a_point_from_a_streak():
     assert f"limit {MAX_PROFILE_WIDTH_PX:g}" in profile_width(wide, 15, 15)
 
 
+def test_profile_width_of_a_star_with_a_neighbour_is_the_star_s_own():
+    """A second star 2.5 px away across the drift (the close pair of the hard cases) is not
+    this star's width; a broad glow of the same extent is."""
+    y = np.arange(30.0)
+    cols = np.exp(-0.5 * ((y - 15.0) / 0.45) ** 2) + np.exp(-0.5 * ((y - 17.0) / 0.45) ** 2)
+    stack = np.zeros((30, 30), np.float32)
+    stack[14:17] = 100.0 * cols
+    assert profile_width(stack, 15, 15) == ""
+    glow = np.zeros_like(stack)
+    glow[14:17] = 100.0 * np.exp(-0.5 * ((y - 15.0) / 1.8) ** 2)
+    assert "extended light" in profile_width(glow, 15, 15)
+
+
+@pytest.mark.parametrize("seed", [3, 5])
+def test_a_close_pair_keeps_both_stars(seed):
+    """Stars 2.5 px apart across the drift (M 6 and 6.5, sigma_n 6): both tracks stand."""
+    from giirs.reproduce.limiting import HardCase, simulate_hard_case
+
+    seq, truth = simulate_hard_case(HardCase("close_pair", 6.0, seed))
+    result = process(seq)
+    assert len(result.stars) == 2, result.extra.get("rejected_candidates")
+    ys = sorted(float(np.mean([f.y for f in s.frames])) for s in result.stars)
+    true = sorted(float(np.mean(t.y)) for t in truth.stars)
+    np.testing.assert_allclose(ys, true, atol=0.1)
+
+
 def test_flux_consistency_passes_steady_light_and_rejects_changing_light():
     rng = np.random.default_rng(0)
     sigma = np.full(24, 10.0)

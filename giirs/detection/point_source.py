@@ -52,6 +52,9 @@ SATURATED_RING_PX = (2.5, 8.0)
 #: RMS width of the stack's spot across the drift above which it is extended, pixels: a point
 #: source gives sqrt(0.3^2 + 1/12) = 0.42 px, with noise up to ~0.7 px at the detection limit.
 MAX_PROFILE_WIDTH_PX = 1.0
+#: How far to each side of the peak the width is measured, pixels: 2 px holds all of a
+#: point source's light (0.3 px PSF) and enough of extended light to show its breadth.
+PROFILE_HALF_WIDTH_PX = 2
 #: Per-frame fluxes of a star scatter (MAD-sigma) by less than this fraction of their median
 #: (pixel phase changes the 3 x 3 weighted flux by up to ~30 % for a bright star) ...
 MAX_FLUX_SCATTER = 0.6
@@ -122,7 +125,9 @@ def profile_width(stack: np.ndarray, i: int, j: int) -> str:
     """Reason the stack's spot at (i, j) is wider across the drift than a point source.
 
     The profile along y is the sum of the 3 rows about the peak, less the median of its
-    7 x 7 box (the local level); its RMS width is taken over the 5 central columns.
+    7 x 7 box (the local level). Its RMS width is taken over the central columns out to
+    ``PROFILE_HALF_WIDTH_PX`` on each side, but only as far as the profile keeps falling from
+    the peak: a neighbouring star's rise beyond a dip is another spot, not this one's width.
     """
     r0, r1 = max(i - 1, 0), min(i + 2, stack.shape[0])
     c0, c1 = max(j - 3, 0), min(j + 4, stack.shape[1])
@@ -131,12 +136,20 @@ def profile_width(stack: np.ndarray, i: int, j: int) -> str:
         return ""
     prof = stack[r0:r1, c0:c1].astype(float).sum(axis=0) - (r1 - r0) * float(np.median(box))
     cols = np.arange(c0, c1) - j
-    core = np.abs(cols) <= 2
-    w = np.clip(prof[core], 0.0, None)
+    centre = int(np.flatnonzero(cols == 0)[0])
+    lo = hi = centre
+    while (lo > 0 and cols[lo - 1] >= -PROFILE_HALF_WIDTH_PX
+           and prof[lo - 1] <= prof[lo]):
+        lo -= 1
+    while (hi < len(cols) - 1 and cols[hi + 1] <= PROFILE_HALF_WIDTH_PX
+           and prof[hi + 1] <= prof[hi]):
+        hi += 1
+    w = np.clip(prof[lo: hi + 1], 0.0, None)
+    c = cols[lo: hi + 1]
     if w.sum() <= 0:
         return "no positive spot in the stack across the drift"
-    mean = float(w @ cols[core] / w.sum())
-    width = float(np.sqrt(w @ (cols[core] - mean) ** 2 / w.sum()))
+    mean = float(w @ c / w.sum())
+    width = float(np.sqrt(w @ (c - mean) ** 2 / w.sum()))
     if width <= MAX_PROFILE_WIDTH_PX:
         return ""
     return (f"spot {width:.2f} px wide across the drift (a point source: 0.42 px, limit "
