@@ -42,6 +42,17 @@ its ground truth in <OUT>/<seqid>.truth.json (never inside the sequence file).
 
 
 _step = argument_type(float, "a number", lambda v: 0 < v <= 1440, "in (0, 1440] minutes")
+_fraction = argument_type(float, "a number", lambda v: 0 <= v <= 1, "in [0, 1]")
+
+
+def _psf_spec(text: str) -> Any:
+    """``--psf`` text -> a PSF of giirs.simulate.psf_families (imported here, not for --help)."""
+    from giirs.simulate.psf_families import PsfSpecError, parse_psf_spec
+
+    try:
+        return parse_psf_spec(text)
+    except PsfSpecError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _iso_date(text: str) -> str:
@@ -90,6 +101,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "(no other option applies)")
     for flag, kind, metavar, text in _OVERRIDES:
         p.add_argument(flag, type=kind, metavar=metavar, help=f"{text} (default: the preset's)")
+    p.add_argument("--psf", type=_psf_spec, metavar="SPEC",
+                   help="true PSF of the stars (default gaussian:0.3): gaussian:SIGMA, "
+                   "elliptical:SIGMA_A,SIGMA_B,ANGLE_DEG, halo:SIGMA_CORE,SIGMA_HALO,FRACTION, "
+                   "moffat:ALPHA,BETA or airy:FIRST_ZERO_PX[,OBSTRUCTION], lengths in pixels; "
+                   "recorded in the truth sidecar only")
+    p.add_argument("--smear", type=_fraction, metavar="F",
+                   help="exposure as a fraction of the frame period, 0 (no smear) .. 1 (the "
+                   "default: the spot moves ~0.43 px per exposure); sets --exposure to F/f")
     p.add_argument("--seed", type=int, default=0, metavar="N",
                    help="random seed of the per-frame noise (default 0)")
     add_out_option(p, "out/simulate", "the sequences and their truth sidecars")
@@ -122,6 +141,10 @@ def _check(args: argparse.Namespace) -> None:
         parser.error("--step-minutes applies to --day only")
     if args.day and args.count != 1:
         parser.error("--count does not apply to --day")
+    if args.smear is not None and args.exposure is not None:
+        parser.error("give --smear or --exposure, not both")
+    if (args.psf is not None or args.smear is not None) and not (args.preset or args.day):
+        parser.error("--psf and --smear apply to a PRESET or --day")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -139,8 +162,13 @@ def run(args: argparse.Namespace) -> int:
         return 0
     overrides = {dest: getattr(args, dest)
                  for dest in (flag[2:].replace("-", "_") for flag, *_ in _OVERRIDES)}
+    if args.smear is not None:
+        from giirs import instrument
+
+        overrides["exposure"] = args.smear / instrument.FRAME_RATE_HZ
     options = presets.PresetOptions(
         **overrides, seed=args.seed, count=args.count, quantize=not args.no_quantize,
+        psf=args.psf,
         date=args.date, step_minutes=args.step_minutes,
     )
     prepare_output_folder(args.out)
@@ -157,6 +185,7 @@ def run(args: argparse.Namespace) -> int:
 STAR_SENSOR_NAMES: tuple[str, ...] = ("table2.3", "section2.5.3")
 #: Options of the GIIRS presets that a star-sensor image does not take, with their defaults.
 _GIIRS_ONLY = {"magnitude": None, "count": 1, "exposure": None, "strength": None,
+               "psf": None, "smear": None,
                "hot_pixels": None, "cosmic_rays": None, "format": "fits", "step_minutes": 30.0}
 
 

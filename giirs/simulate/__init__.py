@@ -13,6 +13,9 @@ straylight
 subsets
     The paper's single-star subset (:func:`single_star_cases`, :func:`simulate_single_star`)
     and multi-star scenes (:func:`multi_star_scene`).
+psf_families
+    The true PSFs beyond the 0.3 px Gaussian (elliptical, core + halo, Moffat, Airy with a
+    central obstruction), pixel-integrated exactly or by quadrature: :func:`parse_psf_spec`.
 presets
     Named scenes for ``giirs simulate`` and the sample data (:func:`make_preset`).
 
@@ -35,6 +38,15 @@ from giirs.simulate.presets import (
     write_outputs,
     write_sample_data,
 )
+from giirs.simulate.psf_families import (
+    AiryPsf,
+    EllipticalPsf,
+    GaussianPsf,
+    HaloPsf,
+    MoffatPsf,
+    parse_psf_spec,
+    psf_from_dict,
+)
 from giirs.simulate.scene import PixelStar, SceneConfig, SkyStar, simulate_scene, star_tracks
 from giirs.simulate.straylight import StrayLightConfig, local_solar_time, straylight_strength
 from giirs.simulate.subsets import (
@@ -45,6 +57,13 @@ from giirs.simulate.subsets import (
 )
 
 __all__ = [
+    "GaussianPsf",
+    "EllipticalPsf",
+    "HaloPsf",
+    "MoffatPsf",
+    "AiryPsf",
+    "parse_psf_spec",
+    "psf_from_dict",
     "BackgroundConfig",
     "VignettingConfig",
     "StrayLightConfig",

@@ -37,6 +37,7 @@ import numpy as np
 from giirs import instrument, projection
 from giirs.sequence import Sequence
 from giirs.simulate.background import BackgroundConfig
+from giirs.simulate.psf_families import PsfFamily
 from giirs.simulate.scene import SceneConfig, SkyStar, simulate_scene
 from giirs.simulate.straylight import (
     StrayLightConfig,
@@ -108,6 +109,8 @@ class PresetOptions:
         ``day``: minutes between sequences.
     target_star : SkyStar or None
         A catalogue star to use as the target (hook for the catalogue; see module docstring).
+    psf : PsfFamily or None
+        True PSF of every star (:mod:`giirs.simulate.psf_families`); None: the 0.3 px Gaussian.
     """
 
     magnitude: float | None = None
@@ -122,6 +125,7 @@ class PresetOptions:
     date: str | None = None
     step_minutes: float = 30.0
     target_star: SkyStar | None = None
+    psf: PsfFamily | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -236,7 +240,7 @@ def _scene(
         los_ra=los_ra, los_dec=los_dec, date_obs=date_obs, seq_id=seq_id,
         exposure=opts.exposure, target_hip=target_hip, target_xy=spec.target_xy,
         target_offset=POINTING_ERROR_PX, background=_background(spec, opts),
-        straylight=StrayLightConfig(strength=strength),
+        straylight=StrayLightConfig(strength=strength), psf=opts.psf,
     )
     return simulate_scene(stars, config, seed=seed, params={
         "preset": name, "local_time_h": round(local_solar_time(date_obs), 6)})

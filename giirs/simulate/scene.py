@@ -7,7 +7,8 @@ sight, which turns eastwards in right ascension at the sidereal rate during the 
 
 Timing convention: t_i = i / f is the *mid-exposure* time of frame i, the exposure spans
 [t_i - tau/2, t_i + tau/2], and the spot is the exact pixel integral of a Gaussian PSF
-(sigma_PSF = 0.3 px) averaged over the motion during the exposure (``giirs.psf``). The truth
+(sigma_PSF = 0.3 px) averaged over the motion during the exposure (``giirs.psf``), or of any
+PSF family of :mod:`giirs.simulate.psf_families` (``SceneConfig.psf``). The truth
 is the position at t_i. Each frame receives the energy beta(M) of Eq. 19, shaded by the lens
 hood, on the fixed background of :mod:`giirs.simulate.background` plus, optionally, the
 midnight stray light of :mod:`giirs.simulate.straylight`.
@@ -37,6 +38,7 @@ from giirs.simulate.background import (
     vignetting_map,
     white_noise,
 )
+from giirs.simulate.psf_families import GaussianPsf, PsfFamily, psf_stamps
 from giirs.simulate.straylight import StrayLightConfig, shot_noise_sigma, straylight_cube
 from giirs.truth import StarTruth, Truth
 
@@ -130,10 +132,14 @@ class SceneConfig:
     exposure : float or None
         tau, exposure time, seconds; None = 1 / f (the spot smears ~0.43 px), 0 = instantaneous.
     psf_sigma : float
-        sigma_PSF, pixels (0.3 for GIIRS).
+        sigma_PSF, pixels (0.3 for GIIRS), of the Gaussian PSF used when ``psf`` is None.
+    psf : PsfFamily or None
+        The true PSF (:mod:`giirs.simulate.psf_families`); None = ``GaussianPsf(psf_sigma)``.
+        It goes into the truth (``params["psf"]``), never into the sequence file.
     half_width : int or None
-        Half size of the rendered stamp, pixels; None = max(4, ceil(7 sigma) + 1)
-        (``giirs.psf.STAMP_HALF_WIDTH_PX``, ``STAMP_SIGMAS``).
+        Half size of the rendered stamp, pixels; None = max(4, ceil(reach) + 1) with the
+        PSF's reach (7 sigma for a Gaussian: ``giirs.psf.STAMP_HALF_WIDTH_PX``,
+        ``STAMP_SIGMAS``).
     sat_lon : float or None
         ``SAT_LON``, degrees east.
     target_hip : int or None
@@ -156,6 +162,7 @@ class SceneConfig:
     frame_rate: float = instrument.FRAME_RATE_HZ
     exposure: float | None = None
     psf_sigma: float = instrument.PSF_SIGMA_PX
+    psf: PsfFamily | None = None
     half_width: int | None = None
     sat_lon: float | None = instrument.FY4A_LONGITUDE_DEG
     target_hip: int | None = None
@@ -171,6 +178,20 @@ class SceneConfig:
             raise ValueError(f"exposure must be finite and >= 0 s, got {self.exposure}")
         if not self.psf_sigma > 0:
             raise ValueError(f"psf_sigma must be positive, got {self.psf_sigma}")
+        if self.psf is not None and not hasattr(self.psf, "separable_terms"):
+            raise TypeError(f"psf must be a giirs.simulate.psf_families PSF, got {self.psf!r}")
+
+    @property
+    def psf_model(self) -> PsfFamily:
+        """The true PSF: ``psf``, or the Gaussian of ``psf_sigma``."""
+        return GaussianPsf(self.psf_sigma) if self.psf is None else self.psf
+
+    @property
+    def gaussian_sigma(self) -> float | None:
+        """sigma of a circular Gaussian PSF (the closed-form fast path), else None."""
+        if self.psf is None:
+            return float(self.psf_sigma)
+        return float(self.psf.sigma) if isinstance(self.psf, GaussianPsf) else None
 
     @property
     def times(self) -> np.ndarray:
@@ -187,7 +208,9 @@ class SceneConfig:
         """Half size of the rendered stamps, pixels."""
         if self.half_width is not None:
             return int(self.half_width)
-        return max(psf.STAMP_HALF_WIDTH_PX, math.ceil(STAMP_SIGMAS * self.psf_sigma) + 1)
+        sigma = self.gaussian_sigma
+        reach = STAMP_SIGMAS * sigma if sigma is not None else self.psf_model.reach_px
+        return max(psf.STAMP_HALF_WIDTH_PX, math.ceil(reach) + 1)
 
     def replace(self, **changes: Any) -> SceneConfig:
         """A copy with some fields changed."""
@@ -272,6 +295,13 @@ def star_tracks(
     return tracks  # type: ignore[return-value]
 
 
+def _finite_track(track: StarTrack) -> tuple[np.ndarray, np.ndarray]:
+    """x, y with stars behind the camera (non-finite) moved far off the detector."""
+    finite = np.isfinite(track.x) & np.isfinite(track.y)
+    return (np.where(finite, track.x, OFF_DETECTOR_PX), np.where(finite, track.y,
+                                                                   OFF_DETECTOR_PX))
+
+
 def _profiles(
     track: StarTrack, sigma: float, half_width: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -286,10 +316,8 @@ def _profiles(
         First pixel of each frame's profile.
     px, py : ndarray, shape (C, nx) and (C, ny)
     """
-    x, y, smear = track.x, track.y, track.smear_x
-    finite = np.isfinite(x) & np.isfinite(y)
-    x = np.where(finite, x, OFF_DETECTOR_PX)  # stars behind the camera land nowhere
-    y = np.where(finite, y, OFF_DETECTOR_PX)
+    smear = track.smear_x
+    x, y = _finite_track(track)
     extra = int(np.ceil(np.max(np.abs(smear), initial=0.0) / 2.0))
     nx = 2 * (half_width + extra) + 1
     ny = 2 * half_width + 1
@@ -313,8 +341,10 @@ def render_stars(
     """Add the stars' spots to ``frames`` (C, 256, 330) in place.
 
     Each frame gets the energy beta(M) of Eq. 19 spread by the pixel-integrated, smeared PSF
-    and multiplied by the lens-hood shading ``shading`` (None: unshaded). Energy falling
-    outside the detector is lost.
+    (``config.psf_model``; a circular Gaussian through the separable closed form, the other
+    families through :func:`giirs.simulate.psf_families.psf_stamps`) and multiplied by the
+    lens-hood shading ``shading`` (None: unshaded). Energy falling outside the detector (or
+    the stamp) is lost.
 
     Returns
     -------
@@ -322,18 +352,29 @@ def render_stars(
         Per star, the energy recorded in each frame, counts.
     """
     n_x, n_y = frames.shape[1:]
-    sigma = config.psf_sigma
+    sigma = config.gaussian_sigma
     fluxes = []
     for star, track in zip(stars, tracks, strict=True):
         beta = float(instrument.star_energy(star.magnitude))  # Eq. 19
-        i0, j0, px, py = _profiles(track, sigma, config.stamp_half_width)
+        if sigma is not None:  # the fast path: two 1-D profiles per frame
+            i0, j0, px, py = _profiles(track, sigma, config.stamp_half_width)
+            nx, ny = px.shape[1], py.shape[1]
+        else:
+            x, y = _finite_track(track)
+            i0, j0, stamps = psf_stamps(config.psf_model, x, y, track.smear_x,
+                                        config.stamp_half_width)
+            nx, ny = stamps.shape[1:]
         flux = np.zeros(frames.shape[0])
         for k in range(frames.shape[0]):
             a0, b0 = max(int(i0[k]), 0), max(int(j0[k]), 0)
-            a1, b1 = min(int(i0[k]) + px.shape[1], n_x), min(int(j0[k]) + py.shape[1], n_y)
+            a1, b1 = min(int(i0[k]) + nx, n_x), min(int(j0[k]) + ny, n_y)
             if a0 >= a1 or b0 >= b1:
                 continue
-            stamp = beta * np.outer(px[k, a0 - i0[k]: a1 - i0[k]], py[k, b0 - j0[k]: b1 - j0[k]])
+            ra, rb = slice(a0 - i0[k], a1 - i0[k]), slice(b0 - j0[k], b1 - j0[k])
+            if sigma is not None:
+                stamp = beta * np.outer(px[k, ra], py[k, rb])
+            else:
+                stamp = beta * stamps[k, ra, rb]
             if shading is not None:
                 stamp *= shading[a0:a1, b0:b1]
             frames[k, a0:a1, b0:b1] += stamp
@@ -437,7 +478,8 @@ def simulate_scene(
         "seed": _seed_repr(seed),
         "sigma_n": bg_cfg.sigma_n,
         "exposure_s": config.exposure_s,
-        "psf_sigma": config.psf_sigma,
+        "psf_sigma": config.gaussian_sigma,
+        "psf": config.psf_model.to_dict(),
         "straylight_strength": config.straylight.strength,
         "hot_pixels": bg_cfg.hot_pixels,
         "cosmic_rays": hits,

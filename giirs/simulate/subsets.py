@@ -28,6 +28,7 @@ import numpy as np
 from giirs import instrument
 from giirs.sequence import Sequence
 from giirs.simulate.background import BackgroundConfig
+from giirs.simulate.psf_families import PsfFamily
 from giirs.simulate.scene import ApparentFn, PixelStar, SceneConfig, Star, simulate_scene
 from giirs.simulate.straylight import StrayLightConfig
 from giirs.truth import Truth
@@ -153,6 +154,7 @@ def simulate_single_star(
     los_dec: float = 0.0,
     quantize: bool = True,
     psf_sigma: float = instrument.PSF_SIGMA_PX,
+    psf: PsfFamily | None = None,
 ) -> tuple[Sequence, Truth]:
     """Render one single-star case into a sequence and its truth.
 
@@ -170,6 +172,8 @@ def simulate_single_star(
         uint16 frames (True) or float32.
     psf_sigma : float
         sigma_PSF, pixels.
+    psf : PsfFamily, optional
+        True PSF (:mod:`giirs.simulate.psf_families`); overrides ``psf_sigma``.
 
     Returns
     -------
@@ -179,7 +183,7 @@ def simulate_single_star(
                              quantize=quantize)
     config = SceneConfig(los_ra=los_ra, los_dec=los_dec, date_obs=SUBSET_DATE_OBS,
                          seq_id=case.seq_id, exposure=exposure, psf_sigma=psf_sigma,
-                         background=bg)
+                         psf=psf, background=bg)
     star = PixelStar(single_star_x0(los_dec), case.y0, case.magnitude, id="S1")
     return simulate_scene([star], config, seed=case.seed_sequence(),
                           params={"case": dataclasses.asdict(case)})
