@@ -94,3 +94,5 @@ register("limiting", "giirs.reproduce.limiting")
 # Chapter 2.4-2.5: centroiding methods and the pixel-frequency (S-curve) error.
 register("chapter-centroids", "giirs.reproduce.chapter_centroids")
 register("chapter-scurve", "giirs.reproduce.chapter_scurve")
+# Issue 11: centroids when the true PSF is not the fit's 0.3 px Gaussian.
+register("psf-mismatch", "giirs.reproduce.psf_mismatch")

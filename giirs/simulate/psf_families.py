@@ -101,6 +101,12 @@ class _Family:
     _params: ClassVar[tuple[str, ...]]
     #: How many trailing parameters a spec may leave out (they keep their defaults).
     _optional: ClassVar[int] = 0
+    #: The parameters that are lengths (pixels): :meth:`scaled` multiplies them.
+    _lengths: ClassVar[tuple[str, ...]] = ()
+
+    def scaled(self, factor: float) -> Any:
+        """The same PSF with every length multiplied by ``factor`` (a focus or width change)."""
+        return dataclasses.replace(self, **{p: getattr(self, p) * factor for p in self._lengths})
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready ``{"family": name, <parameter>: value, ...}``."""
@@ -160,6 +166,7 @@ class GaussianPsf(_Family):
     sigma: float = 0.3
     name: ClassVar[str] = "gaussian"
     _params: ClassVar[tuple[str, ...]] = ("sigma",)
+    _lengths: ClassVar[tuple[str, ...]] = ("sigma",)
 
     def __post_init__(self) -> None:
         _positive(self.name, sigma=self.sigma)
@@ -185,6 +192,7 @@ class EllipticalPsf(_Family):
     angle: float = 30.0
     name: ClassVar[str] = "elliptical"
     _params: ClassVar[tuple[str, ...]] = ("sigma_a", "sigma_b", "angle")
+    _lengths: ClassVar[tuple[str, ...]] = ("sigma_a", "sigma_b")
 
     def __post_init__(self) -> None:
         _positive(self.name, sigma_a=self.sigma_a, sigma_b=self.sigma_b)
@@ -219,6 +227,7 @@ class HaloPsf(_Family):
     fraction: float = 0.1
     name: ClassVar[str] = "halo"
     _params: ClassVar[tuple[str, ...]] = ("sigma_core", "sigma_halo", "fraction")
+    _lengths: ClassVar[tuple[str, ...]] = ("sigma_core", "sigma_halo")
 
     def __post_init__(self) -> None:
         _positive(self.name, sigma_core=self.sigma_core, sigma_halo=self.sigma_halo)
@@ -248,6 +257,7 @@ class MoffatPsf(_Family):
     beta: float = 3.0
     name: ClassVar[str] = "moffat"
     _params: ClassVar[tuple[str, ...]] = ("alpha", "beta")
+    _lengths: ClassVar[tuple[str, ...]] = ("alpha",)
 
     def __post_init__(self) -> None:
         _positive(self.name, alpha=self.alpha)
@@ -277,6 +287,7 @@ class AiryPsf(_Family):
     obstruction: float = 0.0
     name: ClassVar[str] = "airy"
     _params: ClassVar[tuple[str, ...]] = ("first_zero", "obstruction")
+    _lengths: ClassVar[tuple[str, ...]] = ("first_zero",)
     _optional: ClassVar[int] = 1
 
     def __post_init__(self) -> None:
