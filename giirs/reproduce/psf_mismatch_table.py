@@ -222,7 +222,7 @@ def reproduction(records: Sequence[MismatchRecord], methods: Sequence[str], *, f
     ]
     if missing:
         notes += ["", f"Not run: {', '.join(missing)} (this installation has no PSF "
-                      "estimation / calibration)."]
+                      "estimation or no giirs.psf_calibration)."]
     figures = {}
     if out_dir is not None:
         figures["psf_mismatch"] = figure(summary, methods, Path(out_dir) / "psf_mismatch.png")
