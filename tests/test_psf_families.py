@@ -27,8 +27,8 @@ from giirs.simulate.psf_families import (
     PsfSpecError,
     parse_psf_spec,
     psf_from_dict,
-    psf_stamps,
 )
+from giirs.simulate.psf_render import psf_stamps
 from giirs.simulate.subsets import simulate_single_star, single_star_cases
 from giirs.truth import read_truth
 

@@ -5,7 +5,7 @@ assumes. The PSF-mismatch table (:mod:`giirs.reproduce.psf_mismatch`) compares t
 the bound of the PSF the data really have, which may be elliptical, Moffat or Airy. The model is
 the one of ``trajectory_crlb``: pixel p of frame i has mean mu = B_p + E_i P_p(x_i, y_i) with a
 straight track x_i = x0 + vx (t_i - t_ref), y_i = y0 + vy (t_i - t_ref), the pixel fractions P
-of the true PSF smeared over the exposure (:func:`giirs.simulate.psf_families.psf_stamps`),
+of the true PSF smeared over the exposure (:func:`giirs.simulate.psf_render.psf_stamps`),
 known energies E_i, each pixel's fixed noise B_p unknown, white noise of variance
 sigma_n^2 + 1/12 (rounding). The derivatives of P with respect to the centre (and to the PSF's
 scale) are central differences of the rendering, exact to ~1e-7 relative.
@@ -28,7 +28,8 @@ import numpy as np
 from giirs import instrument
 from giirs.geometry import pixel_index
 from giirs.result import track_positions
-from giirs.simulate.psf_families import PsfFamily, psf_stamps
+from giirs.simulate.psf_families import PsfFamily
+from giirs.simulate.psf_render import psf_stamps
 
 __all__ = ["CENTRE_STEP_PX", "SCALE_STEP", "unit_information", "position_bounds"]
 

@@ -28,7 +28,6 @@ from typing import Any
 import numpy as np
 
 from giirs import instrument, projection, psf
-from giirs.geometry import pixel_edges, pixel_index
 from giirs.sequence import Sequence
 from giirs.simulate.background import (
     BackgroundConfig,
@@ -38,7 +37,8 @@ from giirs.simulate.background import (
     vignetting_map,
     white_noise,
 )
-from giirs.simulate.psf_families import GaussianPsf, PsfFamily, psf_stamps
+from giirs.simulate.psf_families import GaussianPsf, PsfFamily
+from giirs.simulate.psf_render import psf_stamps
 from giirs.simulate.straylight import StrayLightConfig, shot_noise_sigma, straylight_cube
 from giirs.truth import StarTruth, Truth
 
@@ -54,9 +54,6 @@ __all__ = [
     "simulate_scene",
 ]
 
-#: A wide PSF's stamp reaches this many sigma (and a pixel more), where a Gaussian's tail is
-#: below 1e-11 of its energy.
-STAMP_SIGMAS = 7.0
 #: Where a star with no projection (behind the camera) is rendered, pixels: far off the
 #: detector, so its stamp falls nowhere.
 OFF_DETECTOR_PX = -1e6
@@ -138,8 +135,7 @@ class SceneConfig:
         It goes into the truth (``params["psf"]``), never into the sequence file.
     half_width : int or None
         Half size of the rendered stamp, pixels; None = max(4, ceil(reach) + 1) with the
-        PSF's reach (7 sigma for a Gaussian: ``giirs.psf.STAMP_HALF_WIDTH_PX``,
-        ``STAMP_SIGMAS``).
+        PSF's reach (``reach_px``: 7 sigma for a Gaussian; ``giirs.psf.STAMP_HALF_WIDTH_PX``).
     sat_lon : float or None
         ``SAT_LON``, degrees east.
     target_hip : int or None
@@ -188,7 +184,7 @@ class SceneConfig:
 
     @property
     def gaussian_sigma(self) -> float | None:
-        """sigma of a circular Gaussian PSF (the closed-form fast path), else None."""
+        """sigma of a circular Gaussian PSF, else None."""
         if self.psf is None:
             return float(self.psf_sigma)
         return float(self.psf.sigma) if isinstance(self.psf, GaussianPsf) else None
@@ -208,9 +204,7 @@ class SceneConfig:
         """Half size of the rendered stamps, pixels."""
         if self.half_width is not None:
             return int(self.half_width)
-        sigma = self.gaussian_sigma
-        reach = STAMP_SIGMAS * sigma if sigma is not None else self.psf_model.reach_px
-        return max(psf.STAMP_HALF_WIDTH_PX, math.ceil(reach) + 1)
+        return max(psf.STAMP_HALF_WIDTH_PX, math.ceil(self.psf_model.reach_px) + 1)
 
     def replace(self, **changes: Any) -> SceneConfig:
         """A copy with some fields changed."""
@@ -298,37 +292,7 @@ def star_tracks(
 def _finite_track(track: StarTrack) -> tuple[np.ndarray, np.ndarray]:
     """x, y with stars behind the camera (non-finite) moved far off the detector."""
     finite = np.isfinite(track.x) & np.isfinite(track.y)
-    return (np.where(finite, track.x, OFF_DETECTOR_PX), np.where(finite, track.y,
-                                                                   OFF_DETECTOR_PX))
-
-
-def _profiles(
-    track: StarTrack, sigma: float, half_width: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Per-frame separable spot profiles, vectorised over frames.
-
-    Same stamps as :func:`giirs.psf.spot_profiles` (exact pixel integrals, closed-form smear),
-    computed for all C frames in one call each along x and y.
-
-    Returns
-    -------
-    i0, j0 : ndarray of int, shape (C,)
-        First pixel of each frame's profile.
-    px, py : ndarray, shape (C, nx) and (C, ny)
-    """
-    smear = track.smear_x
-    x, y = _finite_track(track)
-    extra = int(np.ceil(np.max(np.abs(smear), initial=0.0) / 2.0))
-    nx = 2 * (half_width + extra) + 1
-    ny = 2 * half_width + 1
-    i0 = pixel_index(x) - half_width - extra
-    j0 = pixel_index(y) - half_width
-    ex = pixel_edges(i0, nx)[:, :-1]
-    ey = pixel_edges(j0, ny)[:, :-1]
-    px = psf.smeared_pixel_fractions((x - smear / 2)[:, None], (x + smear / 2)[:, None], ex,
-                                     sigma)
-    py = psf.pixel_fractions(y[:, None], ey, sigma)
-    return i0, j0, px, py
+    return np.where(finite, track.x, OFF_DETECTOR_PX), np.where(finite, track.y, OFF_DETECTOR_PX)
 
 
 def render_stars(
@@ -341,10 +305,10 @@ def render_stars(
     """Add the stars' spots to ``frames`` (C, 256, 330) in place.
 
     Each frame gets the energy beta(M) of Eq. 19 spread by the pixel-integrated, smeared PSF
-    (``config.psf_model``; a circular Gaussian through the separable closed form, the other
-    families through :func:`giirs.simulate.psf_families.psf_stamps`) and multiplied by the
-    lens-hood shading ``shading`` (None: unshaded). Energy falling outside the detector (or
-    the stamp) is lost.
+    (``config.psf_model``, :func:`giirs.simulate.psf_render.psf_stamps`: the exact closed form
+    for the Gaussian families, quadrature for the others) and multiplied by the lens-hood
+    shading ``shading`` (None: unshaded). Energy falling outside the detector (or the stamp)
+    is lost.
 
     Returns
     -------
@@ -352,29 +316,20 @@ def render_stars(
         Per star, the energy recorded in each frame, counts.
     """
     n_x, n_y = frames.shape[1:]
-    sigma = config.gaussian_sigma
     fluxes = []
     for star, track in zip(stars, tracks, strict=True):
         beta = float(instrument.star_energy(star.magnitude))  # Eq. 19
-        if sigma is not None:  # the fast path: two 1-D profiles per frame
-            i0, j0, px, py = _profiles(track, sigma, config.stamp_half_width)
-            nx, ny = px.shape[1], py.shape[1]
-        else:
-            x, y = _finite_track(track)
-            i0, j0, stamps = psf_stamps(config.psf_model, x, y, track.smear_x,
-                                        config.stamp_half_width)
-            nx, ny = stamps.shape[1:]
+        x, y = _finite_track(track)
+        i0, j0, stamps = psf_stamps(config.psf_model, x, y, track.smear_x,
+                                    config.stamp_half_width)
+        nx, ny = stamps.shape[1:]
         flux = np.zeros(frames.shape[0])
         for k in range(frames.shape[0]):
             a0, b0 = max(int(i0[k]), 0), max(int(j0[k]), 0)
             a1, b1 = min(int(i0[k]) + nx, n_x), min(int(j0[k]) + ny, n_y)
             if a0 >= a1 or b0 >= b1:
                 continue
-            ra, rb = slice(a0 - i0[k], a1 - i0[k]), slice(b0 - j0[k], b1 - j0[k])
-            if sigma is not None:
-                stamp = beta * np.outer(px[k, ra], py[k, rb])
-            else:
-                stamp = beta * stamps[k, ra, rb]
+            stamp = beta * stamps[k, a0 - i0[k]: a1 - i0[k], b0 - j0[k]: b1 - j0[k]]
             if shading is not None:
                 stamp *= shading[a0:a1, b0:b1]
             frames[k, a0:a1, b0:b1] += stamp
