@@ -15,7 +15,9 @@ subsets
     and multi-star scenes (:func:`multi_star_scene`).
 psf_families
     The true PSFs beyond the 0.3 px Gaussian (elliptical, core + halo, Moffat, Airy with a
-    central obstruction), pixel-integrated exactly or by quadrature: :func:`parse_psf_spec`.
+    central obstruction): :func:`parse_psf_spec`.
+psf_render
+    Their pixel-integrated, exposure-smeared stamps, exact or by quadrature.
 presets
     Named scenes for ``giirs simulate`` and the sample data (:func:`make_preset`).
 
