@@ -22,7 +22,8 @@ Composition and output
     DESIGN.md section 3), ``outputs`` (atomic, safely named files), ``batch`` (many files, one
     machine or a Dask cluster), ``parallel`` (worker processes for simulations).
 Truth and evaluation
-    ``simulate`` (Section IV-A simulator, presets, stray light), ``projection`` (Eq. 15-18),
+    ``simulate`` (Section IV-A simulator, presets, stray light, the true PSF families),
+    ``projection`` (Eq. 15-18),
     ``truth`` (the sidecar of a simulated sequence), ``evaluate`` (DESIGN.md section 4 and the
     Cramer-Rao bound), ``reproduce`` (one module per table or figure), ``gpi`` (the paper's
     baseline detector).
