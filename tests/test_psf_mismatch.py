@@ -113,7 +113,7 @@ def test_goal_lines_report_measured_ratios(small):
     result, table, _ = small
     lines = [ln.strip() for ln in result.notes.splitlines()
              if ln.strip().startswith(("PASS", "FAIL", "n/a"))]
-    assert len(lines) == 7
+    assert len(lines) == 7  # the calibrated false-alarm line only when it was run
     exact = next(ln for ln in lines if ln.split()[1:3] == ["fixed", "0.3"])
     measured = float(table.loc[table["psf"] == "gaussian:0.3", "fixed 0.3 px / CRLB"].iloc[0])
     assert f"{measured:.3f}x" in exact

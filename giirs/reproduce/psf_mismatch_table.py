@@ -156,8 +156,8 @@ def goal_lines(table: pd.DataFrame, records: Sequence[MismatchRecord],
     lines.append(f"n/a  {what}: no misfit key in the records" if rate != rate else
                  f"{'PASS' if rate >= FLAG_HIT_RATE else 'FAIL'} {what}: {100 * rate:.1f} % "
                  f"of {n}")
-    for m, psfs in (("fixed", [exact]),
-                    ("estimate", [p.spec for p in TRUE_PSFS if isinstance(p, GaussianPsf)])):
+    gaussians = [p.spec for p in TRUE_PSFS if isinstance(p, GaussianPsf)]
+    for m, psfs in (("fixed", [exact]), ("estimate", gaussians), ("calibrated", gaussians)):
         if m not in methods:
             continue
         rate, n = _flag_rate(records, m, lambda k, psfs=psfs: k["psf"] in psfs)
@@ -192,7 +192,7 @@ def figure(summary: pd.DataFrame, methods: Sequence[str], path: Path) -> Path:
     left.axvline(0.3, color="grey", lw=0.6, ls=":")
     left.set_xlabel("sigma of the true Gaussian PSF, px (the fit assumes 0.3)")
     left.set_ylabel("eps_o / CRLB (true PSF known)")
-    right.set_xticks(range(len(shapes)), [p if p == GaussianPsf(0.3).spec else
+    right.set_xticks(range(len(shapes)), ["gauss 0.3" if p == GaussianPsf(0.3).spec else
                                           parse_psf_spec(p).name for p in shapes])
     right.set_xlim(-0.5, len(shapes) - 0.5)
     right.set_xlabel("other true PSFs (core width ~0.3 px)")
