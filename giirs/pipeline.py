@@ -537,9 +537,11 @@ def _run(sequence: Sequence, config: PipelineConfig, recorder: Recorder) -> Sequ
         candidates = detect_lines(fused, segmented, times, velocity=velocity, length=length,
                                   config=config.detection)
     accepted = [c for c in candidates if c.accepted]
+    # Every recorder gets the candidates (a short list, already built): a summary recording
+    # counts the rejections by reason from them.
+    recorder.stage("detect", candidates=candidates, expected_length=length,
+                   expected_velocity=velocity)
     if rec:
-        recorder.stage("detect", candidates=candidates, expected_length=length,
-                       expected_velocity=velocity)
         for k, c in enumerate(candidates):
             what = "accepted" if c.accepted else f"rejected: {c.reason}"
             recorder.log(f"candidate {k} at ({c.x_ref:.1f}, {c.y_ref:.1f}) score {c.score:.1f}: "

@@ -10,7 +10,9 @@ The contract (stage names and payload keys; arrays are numpy, positions are pixe
 
 ``begin(sequence, config)``
     Once, before any stage. ``config`` is the frozen ``PipelineConfig``.
-``stage(name, **payload)``, with ``name`` one of
+``stage(name, **payload)``, with ``name`` one of (``detect`` and ``recognise`` go to every
+recorder, enabled or not: they are small and already built; the others only when
+``enabled``)
 
     - ``"raw"``: ``frames`` (C, 256, 330) as read, ``times`` (C,)
     - ``"noise"``: ``mask`` (C, 256, 330) float32, the per-frame fixed-noise mask (Eq. 4, or

@@ -147,15 +147,20 @@ def test_recorder_sees_every_intermediate():
 
 
 class _Refusing:
-    """A disabled recorder must receive no intermediates at all."""
+    """A disabled recorder must receive no image intermediate: only the small stages that
+    every recorder gets (the candidate list, the identification)."""
 
     enabled = False
 
     def begin(self, sequence, config):
-        pass
+        self.stages = []
 
     def stage(self, name, **payload):
-        raise AssertionError(f"stage {name} sent to a disabled recorder")
+        if name not in ("detect", "recognise"):
+            raise AssertionError(f"stage {name} sent to a disabled recorder")
+        images = [k for k, v in payload.items() if getattr(v, "ndim", 0) >= 2]
+        assert not images, f"stage {name} sent images {images} to a disabled recorder"
+        self.stages.append(name)
 
     def log(self, message, level="INFO"):
         pass
@@ -168,6 +173,7 @@ def test_disabled_recorder_costs_nothing():
     seq, _ = scene([PixelStar(122.8, 165.5, 5.0)], sigma_n=2.0)
     rec = _Refusing()
     assert process(seq, recorder=rec).status == "ok"
+    assert rec.stages == ["detect"]
 
 
 def test_errors_become_an_error_record(monkeypatch):

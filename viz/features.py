@@ -10,13 +10,29 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
+from collections import Counter
+from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
 
 from giirs import instrument
+from giirs.result import track_positions
 
-__all__ = ["AnomalyThresholds", "FeatureAccumulator", "anomalies", "robust_range"]
+__all__ = ["AnomalyThresholds", "FeatureAccumulator", "anomalies", "frame_features",
+           "reason_category", "record_features", "rejection_features", "robust_range"]
+
+#: Row and column step of the per-frame background median (every 4th: ~5k pixels a frame,
+#: a median stable to about a count at a sixteenth of the cost).
+BACKGROUND_STEP = 4
+#: Where a rejection reason's words end: its first number or parenthesis.
+_NUMBER_OR_PAREN = re.compile(r"[-+]?\d|\(")
+#: Keys of a target star's record copied as features: the fit's own verdict on itself
+#: (issue 11's misfit flag and PSF-fit keys), whichever of them the record has.
+FIT_QUALITY_PREFIXES = ("misfit", "psf_")
+#: Record keys that may list the rejected candidates (dicts with a ``reason``, or reasons).
+RECORD_REJECTION_KEYS = ("rejected_candidates", "rejected")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,16 +100,24 @@ def robust_range(cube: np.ndarray, lo_pct: float, hi_pct: float) -> tuple[float,
 
 
 class FeatureAccumulator:
-    """Collects anomaly features as the stages arrive, from subsamples of the payloads.
+    """Collects anomaly features as the sequence and the stages arrive.
+
+    Every recorder policy sees the same calls for these features: the sequence (``begin``),
+    the ``detect`` and ``recognise`` stages (sent to every recorder: they are small) and the
+    result record (``end``), so a summary-only recording carries the same features as a full
+    one. ``full`` recordings add what only the full-frame stages give (``n_segmented``) and
+    the per-frame fit residuals.
 
     Parameters
     ----------
     target_xy : tuple of float or None
-        Predicted target position (x, y) at t = 0, for "rejected near target".
+        Predicted target position (x, y) at t = 0, pixels (TARG_X/TARG_Y), for "rejected
+        near target" and the target's distance to it.
     """
 
     def __init__(self, target_xy: tuple[float, float] | None = None) -> None:
-        self.target_xy = target_xy
+        self.target_xy = None if target_xy is None else (float(target_xy[0]),
+                                                         float(target_xy[1]))
         self.values: dict[str, Any] = {}
         self._fit_rms: dict[int, float] = {}
 
@@ -104,27 +128,11 @@ class FeatureAccumulator:
             handler(payload)
 
     def from_sequence(self, sequence: Any) -> None:
-        """The cheapest features straight from the sequence (used when no stage is sent).
-
-        Only the background, from a 1/256 subsample; the pipeline's own result supplies the
-        saturated fraction and the noise level.
-        """
+        """Frame features straight from the sequence's cube (:func:`frame_features`)."""
         frames = getattr(sequence, "frames", None)
         if frames is not None:
-            self.values["background"] = float(np.median(np.asarray(frames)[::4, ::8, ::8]))
-            self.values["n_frames"] = int(frames.shape[0])
-
-    def _on_raw(self, p: dict[str, Any]) -> None:
-        frames = p.get("frames")
-        if frames is None:
-            return
-        frames = np.asarray(frames)
-        # Every 4th frame/row/column: a median of ~33k pixels is stable to a count, at a
-        # small fraction of the full cube's cost.
-        self.values["background"] = float(np.median(frames[::4, ::4, ::4]))
-        self.values["saturated_fraction"] = float(
-            np.count_nonzero(frames >= instrument.SATURATION_COUNTS) / frames.size)
-        self.values["n_frames"] = int(frames.shape[0])
+            times = getattr(sequence, "times", None)
+            self.values.update(frame_features(frames, times))
 
     def _on_segment(self, p: dict[str, Any]) -> None:
         seg = p.get("segmented")
@@ -133,13 +141,14 @@ class FeatureAccumulator:
 
     def _on_detect(self, p: dict[str, Any]) -> None:
         cands = list(p.get("candidates") or [])
+        rejected = [c for c in cands if not c.accepted]
         self.values["n_candidates"] = len(cands)
-        self.values["n_accepted"] = sum(bool(c.accepted) for c in cands)
+        self.values["n_accepted"] = len(cands) - len(rejected)
+        self.values.update(rejection_features(str(getattr(c, "reason", "")) for c in rejected))
         if self.target_xy is not None:
             tx, ty = self.target_xy
             min_support = 0.5 * self.values.get("n_frames", 24)
-            near = [c for c in cands if not c.accepted
-                    and int(getattr(c, "support", 0)) >= min_support
+            near = [c for c in rejected if int(getattr(c, "support", 0)) >= min_support
                     and _distance_to_segment(tx, ty, c.x0, c.y0, c.x1, c.y1)
                     <= DEFAULT_THRESHOLDS.near_target_px]
             self.values["n_rejected_near_target"] = len(near)
@@ -155,12 +164,176 @@ class FeatureAccumulator:
         rms = float(np.sqrt(np.nanmean(r2))) if np.isfinite(r2).any() else math.nan
         self._fit_rms[int(p.get("star", 0))] = rms  # a later fit (psf) supersedes lsf
 
-    def result(self) -> dict[str, Any]:
-        """The features so far (a fresh dict); ``residual_rms`` is the worst star's RMS."""
+    def result(self, record: dict[str, Any] | None = None) -> dict[str, Any]:
+        """The features (a fresh dict), completed from the result record when given.
+
+        ``residual_rms`` is the worst star's RMS (the fit stages' when they were sent, else
+        the record's); :func:`record_features` adds the target's fit quality and distance.
+        """
         out = dict(self.values)
         finite = [v for v in self._fit_rms.values() if math.isfinite(v)]
         out["residual_rms"] = max(finite) if finite else math.nan
+        if record is not None:
+            for key, value in record_features(record, self.target_xy).items():
+                current = out.get(key)
+                if current is None or (isinstance(current, float) and math.isnan(current)):
+                    out[key] = value
         return out
+
+
+def _slope(t: np.ndarray, v: np.ndarray) -> float:
+    """Least-squares slope of ``v`` against ``t`` (NaN with fewer than two distinct times)."""
+    t, v = np.asarray(t, float), np.asarray(v, float)
+    ok = np.isfinite(t) & np.isfinite(v)
+    if np.count_nonzero(ok) < 2 or np.ptp(t[ok]) == 0:
+        return math.nan
+    return float(np.polyfit(t[ok], v[ok], 1)[0])
+
+
+def frame_features(frames: np.ndarray, times: np.ndarray | None = None) -> dict[str, Any]:
+    """Saturated area and background of a cube, and how both change during the sequence.
+
+    Stray light near local midnight shows as a background that rises during the 8 s of a
+    sequence and a saturated region that grows with it (Section V-A); these are the columns
+    an analyst sorts a night's failures by.
+
+    Parameters
+    ----------
+    frames : ndarray, shape (C, 256, 330)
+        The raw cube, counts (integer or float).
+    times : ndarray, shape (C,), optional
+        Frame times, seconds (None: the trends are NaN).
+
+    Returns
+    -------
+    dict
+        ``n_frames``; ``saturated_fraction`` (of all pixel samples at the ADC full scale),
+        ``saturated_area_px`` (mean saturated pixels per frame), ``saturated_area_max_px``
+        (the largest frame's), ``saturated_growth_px_s`` (least-squares slope of the per-frame
+        area, pixels per second); ``background`` (median level, counts) and
+        ``background_trend`` (slope of the per-frame median, counts per second).
+    """
+    frames = np.asarray(frames)
+    c = int(frames.shape[0])
+    t = np.full(c, math.nan) if times is None else np.asarray(times, float)
+    # Every saturated pixel counts (a full pass, as cheap as the pipeline's own check).
+    area = np.count_nonzero(frames >= instrument.SATURATION_COUNTS, axis=(1, 2))
+    # The median of every 4th row and column (~5k pixels a frame) is stable to a count.
+    level = np.median(frames[:, ::BACKGROUND_STEP, ::BACKGROUND_STEP], axis=(1, 2))
+    return {
+        "n_frames": c,
+        "saturated_fraction": float(area.sum() / frames.size) if frames.size else math.nan,
+        "saturated_area_px": float(area.mean()) if c else math.nan,
+        "saturated_area_max_px": int(area.max()) if c else 0,
+        "saturated_growth_px_s": _slope(t, area),
+        "background": float(np.median(level)) if c else math.nan,
+        "background_trend": _slope(t, level),
+    }
+
+
+def reason_category(reason: str) -> str:
+    """The kind of a rejection, without its numbers: ``"stack SNR 3.1 < 5"`` -> ``"stack SNR"``.
+
+    The detectors' reasons are sentences with the measured values in them; the words before
+    the first number or parenthesis name the check that failed.
+
+    Parameters
+    ----------
+    reason : str
+
+    Returns
+    -------
+    str
+        ``"unspecified"`` for an empty reason.
+    """
+    head = _NUMBER_OR_PAREN.split(str(reason), maxsplit=1)[0].strip(" :,;<>=")
+    return head or "unspecified"
+
+
+def rejection_features(reasons: Iterable[str]) -> dict[str, Any]:
+    """How many candidates were rejected and why, from their reasons.
+
+    Returns
+    -------
+    dict
+        ``n_rejected`` (int), ``rejected_reasons`` (dict: :func:`reason_category` -> count,
+        stored as JSON) and ``top_rejection`` (the most frequent category, ``"none"``).
+    """
+    counts = Counter(reason_category(r) for r in reasons)
+    return {"n_rejected": int(sum(counts.values())), "rejected_reasons": dict(counts),
+            "top_rejection": counts.most_common(1)[0][0] if counts else "none"}
+
+
+def _position_at_t0(star: dict[str, Any]) -> tuple[float, float] | None:
+    """A record star's fitted position at t = 0 (the time of TARG_X/TARG_Y), pixels."""
+    fit = star.get("fit") or {}
+    try:
+        x, y = track_positions(float(fit["x0"]), float(fit["vx"]), float(fit["y0"]),
+                               float(fit["vy"]), float(fit["t_ref"]), 0.0)
+    except (KeyError, TypeError, ValueError):
+        return None
+    return float(x), float(y)
+
+
+def _number(value: Any) -> float:
+    """A finite float from a record value, else NaN (None, strings, NaN)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return math.nan
+    return float(value) if math.isfinite(value) else math.nan
+
+
+def record_features(record: dict[str, Any],
+                    target_xy: tuple[float, float] | None = None) -> dict[str, Any]:
+    """Features that the result record holds (any policy: the recorder always gets it).
+
+    Parameters
+    ----------
+    record : dict
+        ``SequenceResult.to_dict()``.
+    target_xy : tuple of float, optional
+        Predicted t = 0 position of the target (TARG_X/TARG_Y), pixels.
+
+    Returns
+    -------
+    dict
+        ``saturated_fraction``, ``noise_sigma``, ``n_candidates`` (the pipeline's own);
+        ``residual_rms`` (worst star's fit residual RMS, px), ``target_residual_rms``;
+        ``target_distance_px``: the reported target's (else the nearest star's) fitted t = 0
+        position to the predicted one, or the navigation offset when the target was
+        recognised in the catalogue without TARG_X/TARG_Y (NaN: no star or no prediction);
+        the fit-quality keys of the target star when the record has them (``misfit``,
+        ``psf_*``, see ``docs/viz.md``); the rejections by reason when the record lists them.
+    """
+    out: dict[str, Any] = {}
+    for key in ("saturated_fraction", "noise_sigma", "n_candidates"):
+        if isinstance(record.get(key), (int, float)):
+            out[key] = record[key]
+    stars = [s for s in record.get("stars") or [] if isinstance(s, dict)]
+    rms = [_number(s.get("residual_rms")) for s in stars]
+    rms = [v for v in rms if math.isfinite(v)]
+    out["residual_rms"] = max(rms) if rms else math.nan
+    target = record.get("target")
+    tstar = stars[target] if isinstance(target, int) and 0 <= target < len(stars) else None
+    out["target_residual_rms"] = _number((tstar or {}).get("residual_rms"))
+    distance = math.nan
+    if target_xy is not None:
+        chosen = [tstar] if tstar is not None else stars
+        d = [math.hypot(p[0] - target_xy[0], p[1] - target_xy[1])
+             for p in map(_position_at_t0, chosen) if p is not None]
+        distance = min(d) if d else math.nan
+    nav = record.get("navigation")
+    if not math.isfinite(distance) and isinstance(nav, dict):
+        distance = math.hypot(_number(nav.get("dx_px")), _number(nav.get("dy_px")))
+    out["target_distance_px"] = distance
+    for key, value in (tstar or {}).items():  # the fit's own verdict (issue 11), if recorded
+        if (key.startswith(FIT_QUALITY_PREFIXES) and isinstance(value, (bool, int, float, str))):
+            out[key] = value
+    listed = next((record[k] for k in RECORD_REJECTION_KEYS if isinstance(record.get(k), list)),
+                  None)
+    if listed is not None:
+        out.update(rejection_features(r.get("reason", "") if isinstance(r, dict) else str(r)
+                                      for r in listed))
+    return out
 
 
 def _distance_to_segment(px: float, py: float, x0: float, y0: float, x1: float,

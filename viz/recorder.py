@@ -23,7 +23,6 @@ The policies (their one definition is ``giirs.recorder.POLICY_HELP``):
 
 from __future__ import annotations
 
-import math
 import os
 from pathlib import Path
 from typing import Any
@@ -125,22 +124,6 @@ def _result_dict(result: Any) -> dict[str, Any]:
     return dict(result)
 
 
-def _features_from_record(features: dict[str, Any], record: dict[str, Any]) -> None:
-    """Fill features that no stage payload gave from the result record (in place).
-
-    The pipeline reports its saturated fraction, noise level and candidate count itself, and
-    every star's residual RMS; they stand in when stages were not sent (``summary``,
-    ``failures``).
-    """
-    for key in ("saturated_fraction", "noise_sigma", "n_candidates"):
-        if key not in features and isinstance(record.get(key), (int, float)):
-            features[key] = record[key]
-    rms = [s.get("residual_rms") for s in record.get("stars") or []]
-    rms = [float(v) for v in rms if isinstance(v, (int, float)) and math.isfinite(v)]
-    if rms and not math.isfinite(features.get("residual_rms", math.nan)):
-        features["residual_rms"] = max(rms)
-
-
 class RerunRecorder:
     """Writes a sequence's intermediates to ``<out_dir>/<seqid>.rrd`` (giirs recorder hook).
 
@@ -217,10 +200,9 @@ class RerunRecorder:
         self._times = np.asarray(getattr(sequence, "times", np.zeros(0)), dtype=float)
         self._props = sequence_properties(sequence, config)
         self._features = feat.FeatureAccumulator(getattr(sequence, "target_xy", None))
+        self._features.from_sequence(sequence)  # every policy: the same frame features
         if self.enabled:
             self._writer = self._open()
-        else:
-            self._features.from_sequence(sequence)
 
     def stage(self, name: str, **payload: Any) -> None:
         """One pipeline stage (see ``giirs/recorder.py`` for names and payload keys)."""
@@ -246,8 +228,7 @@ class RerunRecorder:
         """
         stored = self._stored_result if self._stored_result is not None else result
         record = _result_dict(stored)
-        features = self._features.result()
-        _features_from_record(features, record)
+        features = self._features.result(record)
         reasons = feat.anomalies(features)
         features["anomalous"] = bool(reasons)
         features["anomalies"] = "; ".join(reasons) or "none"  # AnyValues drops ""
