@@ -6,7 +6,6 @@ import socket
 import subprocess
 import sys
 import textwrap
-import time
 import urllib.request
 from pathlib import Path
 
@@ -53,14 +52,11 @@ def test_giirs_view_serves_the_viewer_on_loopback(tmp_path: Path) -> None:
         printed = proc.stdout.readline() + proc.stdout.readline()
         assert f"127.0.0.1:{web_port}" in printed, printed
         assert "renderer=webgl" in printed
-        html = b""
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline and not html:
-            try:
-                with urllib.request.urlopen(f"http://127.0.0.1:{web_port}/", timeout=5) as r:
-                    html = r.read()
-            except OSError:
-                time.sleep(0.2)
+        url = next(w for w in printed.split() if w.startswith("http://"))
+        assert url == viewer_url(port, web_port)
+        with urllib.request.urlopen(url, timeout=10) as r:  # up before the URL was printed
+            assert r.status == 200
+            html = r.read()
         assert b"<html" in html.lower() and b"rerun" in html.lower()
         # The viewer is bound to loopback only, never to every interface.
         out = subprocess.run(["ss", "-ltn"], capture_output=True, text=True).stdout \
@@ -85,3 +81,36 @@ def test_viewer_url_points_at_the_grpc_proxy() -> None:
     url = viewer_url(9877, 9090)
     assert url.startswith("http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9877")
     assert url.endswith("&renderer=webgl")
+
+
+def _run_view(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-c", RUNNER, "view", *args], capture_output=True,
+                          text=True, timeout=60)
+
+
+def test_a_file_that_is_not_a_recording_is_refused_before_serving(tmp_path: Path) -> None:
+    bad = tmp_path / "notes.rrd"
+    bad.write_text("not a recording")
+    port, web_port = _free_port(), _free_port()
+    done = _run_view(str(bad), "--port", str(port), "--web-port", str(web_port))
+    assert done.returncode == 2
+    assert str(bad) in done.stderr and "not a readable" in done.stderr
+    assert "serving" not in done.stdout
+    for p in (port, web_port):  # nothing was started on either port
+        with socket.socket() as s:
+            assert s.connect_ex(("127.0.0.1", p)) != 0
+    missing = _run_view(str(tmp_path / "gone.rrd"))
+    assert missing.returncode == 2 and "gone.rrd" in missing.stderr
+
+
+def test_a_port_in_use_is_refused_before_serving(tmp_path: Path) -> None:
+    rec = make_recorder("summary", tmp_path)
+    drive(rec, simulated_sequence("busy-seq"))
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        taken = busy.getsockname()[1]
+        done = _run_view(str(rec.path), "--port", str(_free_port()), "--web-port", str(taken))
+    assert done.returncode == 2
+    assert f"port {taken}" in done.stderr and "in use" in done.stderr
+    assert "serving" not in done.stdout

@@ -13,7 +13,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         sub, "view", run,
         help="serve .rrd recordings to the web viewer on 127.0.0.1 (no desktop needed)",
         description="Serve Rerun recordings of giirs sequences to the Rerun web viewer, on the "
-        "loopback interface only, and print the URL to open. Runs until Ctrl-C. Through an "
+        "loopback interface only, and print the URL to open. Runs until Ctrl-C. Exit status 2, "
+        "before anything is served, when a file is not a readable recording or a port is in "
+        "use. Through an "
         "SSH session, forward both ports (ssh -L W:127.0.0.1:W -L P:127.0.0.1:P).",
     )
     p.add_argument("files", nargs="+", type=Path, metavar="FILE.rrd", help="recordings")
@@ -24,12 +26,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import sys
-
-    missing = [str(f) for f in args.files if not f.is_file()]
-    if missing:
-        print(f"giirs view: no such recording: {', '.join(missing)}", file=sys.stderr)
-        return 2
     from viz.view import main
 
     return main([str(f) for f in args.files], port=args.port, web_port=args.web_port)
