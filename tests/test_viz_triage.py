@@ -101,9 +101,14 @@ def test_record_features_take_misfit_keys_when_present_and_tolerate_absence() ->
     plain = record_features(record, target_xy=(106.0, 153.0))
     assert plain["target_distance_px"] == pytest.approx(3.0)  # x(0) = 110 - 4 = 106, y = 150
     assert plain["target_residual_rms"] == 0.8 and "misfit" not in plain
-    flagged = record_features({**record, "stars": [{**star, "misfit": True,
-                                                     "psf_sigma": 0.9}]})
-    assert flagged["misfit"] is True and flagged["psf_sigma"] == 0.9
+    flagged = record_features({**record, "rejected_candidates": {"extended": 3, "snr": 1},
+                               "stars": [{**star, "psf": {"sigma": 0.9, "sigma_err": 0.02},
+                                          "misfit": {"chi2": 300.0, "dof": 100, "p_value": 1e-9,
+                                                     "flagged": True}}]})
+    assert flagged["misfit"] is True and flagged["misfit_p"] == 1e-9
+    assert flagged["misfit_chi2_dof"] == pytest.approx(3.0) and flagged["psf_sigma"] == 0.9
+    assert flagged["n_rejected"] == 4 and flagged["top_rejection"] == "extended"
+    assert flagged["rejected_reasons"] == {"extended": 3, "snr": 1}
     assert math.isnan(flagged["target_distance_px"])  # no prediction, no navigation
 
 

@@ -20,7 +20,7 @@ import numpy as np
 from giirs import instrument
 from giirs.result import track_positions
 
-__all__ = ["AnomalyThresholds", "FeatureAccumulator", "anomalies", "frame_features",
+__all__ = ["AnomalyThresholds", "FeatureAccumulator", "anomalies", "fit_quality", "frame_features",
            "reason_category", "record_features", "rejection_features", "robust_range"]
 
 #: Row and column step of the per-frame background median (every 4th: ~5k pixels a frame,
@@ -28,11 +28,10 @@ __all__ = ["AnomalyThresholds", "FeatureAccumulator", "anomalies", "frame_featur
 BACKGROUND_STEP = 4
 #: Where a rejection reason's words end: its first number or parenthesis.
 _NUMBER_OR_PAREN = re.compile(r"[-+]?\d|\(")
-#: Keys of a target star's record copied as features: the fit's own verdict on itself
-#: (issue 11's misfit flag and PSF-fit keys), whichever of them the record has.
-FIT_QUALITY_PREFIXES = ("misfit", "psf_")
-#: Record keys that may list the rejected candidates (dicts with a ``reason``, or reasons).
-RECORD_REJECTION_KEYS = ("rejected_candidates", "rejected")
+#: Record key of the pipeline's rejected candidates counted by check ({name: count}).
+RECORD_REJECTION_KEY = "rejected_candidates"
+#: Features that the record's own rejection counts replace (they name the checks).
+_REJECTION_KEYS = ("n_rejected", "rejected_reasons", "top_rejection")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -176,7 +175,8 @@ class FeatureAccumulator:
         if record is not None:
             for key, value in record_features(record, self.target_xy).items():
                 current = out.get(key)
-                if current is None or (isinstance(current, float) and math.isnan(current)):
+                if current is None or (isinstance(current, float) and math.isnan(current)) \
+                        or key in _REJECTION_KEYS:
                     out[key] = value
         return out
 
@@ -259,7 +259,11 @@ def rejection_features(reasons: Iterable[str]) -> dict[str, Any]:
         ``n_rejected`` (int), ``rejected_reasons`` (dict: :func:`reason_category` -> count,
         stored as JSON) and ``top_rejection`` (the most frequent category, ``"none"``).
     """
-    counts = Counter(reason_category(r) for r in reasons)
+    return _rejection_counts(Counter(reason_category(r) for r in reasons))
+
+
+def _rejection_counts(counts: Counter[str]) -> dict[str, Any]:
+    """:func:`rejection_features` of ready counts."""
     return {"n_rejected": int(sum(counts.values())), "rejected_reasons": dict(counts),
             "top_rejection": counts.most_common(1)[0][0] if counts else "none"}
 
@@ -282,6 +286,38 @@ def _number(value: Any) -> float:
     return float(value) if math.isfinite(value) else math.nan
 
 
+def fit_quality(star: dict[str, Any]) -> dict[str, Any]:
+    """The fit's verdict on itself, from a record star (issue 11's keys), when it has them.
+
+    Parameters
+    ----------
+    star : dict
+        ``record["stars"][k]``.
+
+    Returns
+    -------
+    dict
+        ``misfit`` (bool: the PSF fit's chi-square test flagged the model as wrong),
+        ``misfit_p`` (its p-value), ``misfit_chi2_dof`` (reduced chi-square), ``psf_sigma`` and
+        ``psf_sigma_err`` (fitted Gaussian width and its error, px): those present only.
+    """
+    out: dict[str, Any] = {}
+    misfit = star.get("misfit")
+    if isinstance(misfit, dict):
+        if isinstance(misfit.get("flagged"), bool):
+            out["misfit"] = misfit["flagged"]
+        out["misfit_p"] = _number(misfit.get("p_value"))
+        chi2, dof = _number(misfit.get("chi2")), _number(misfit.get("dof"))
+        out["misfit_chi2_dof"] = chi2 / dof if dof > 0 else math.nan
+    elif isinstance(misfit, bool):
+        out["misfit"] = misfit
+    psf = star.get("psf")
+    if isinstance(psf, dict):
+        out["psf_sigma"] = _number(psf.get("sigma"))
+        out["psf_sigma_err"] = _number(psf.get("sigma_err"))
+    return out
+
+
 def record_features(record: dict[str, Any],
                     target_xy: tuple[float, float] | None = None) -> dict[str, Any]:
     """Features that the result record holds (any policy: the recorder always gets it).
@@ -301,8 +337,8 @@ def record_features(record: dict[str, Any],
         ``target_distance_px``: the reported target's (else the nearest star's) fitted t = 0
         position to the predicted one, or the navigation offset when the target was
         recognised in the catalogue without TARG_X/TARG_Y (NaN: no star or no prediction);
-        the fit-quality keys of the target star when the record has them (``misfit``,
-        ``psf_*``, see ``docs/viz.md``); the rejections by reason when the record lists them.
+        the target star's :func:`fit_quality`; the rejections by reason
+        (:func:`rejection_features`) when the record counts them (``rejected_candidates``).
     """
     out: dict[str, Any] = {}
     for key in ("saturated_fraction", "noise_sigma", "n_candidates"):
@@ -325,14 +361,12 @@ def record_features(record: dict[str, Any],
     if not math.isfinite(distance) and isinstance(nav, dict):
         distance = math.hypot(_number(nav.get("dx_px")), _number(nav.get("dy_px")))
     out["target_distance_px"] = distance
-    for key, value in (tstar or {}).items():  # the fit's own verdict (issue 11), if recorded
-        if (key.startswith(FIT_QUALITY_PREFIXES) and isinstance(value, (bool, int, float, str))):
-            out[key] = value
-    listed = next((record[k] for k in RECORD_REJECTION_KEYS if isinstance(record.get(k), list)),
-                  None)
-    if listed is not None:
-        out.update(rejection_features(r.get("reason", "") if isinstance(r, dict) else str(r)
-                                      for r in listed))
+    out.update(fit_quality(tstar or {}))
+    by_reason = record.get(RECORD_REJECTION_KEY)
+    if isinstance(by_reason, dict):  # the pipeline's own names for its checks
+        counts = Counter({str(k): int(v) for k, v in by_reason.items()
+                          if isinstance(v, (int, float)) and v > 0})
+        out.update(_rejection_counts(counts))
     return out
 
 
