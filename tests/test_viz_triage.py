@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +17,7 @@ from giirs.simulate import make_preset
 from giirs.simulate.background import BackgroundConfig, vignetting_map
 from giirs.simulate.straylight import StrayLightConfig, straylight_cube
 from viz import make_recorder, summarize
-from viz.features import frame_features, reason_category, record_features
+from viz.features import frame_features, reason_category, record_features, rejection_name
 from viz.summary_table import SUMMARY_DTYPES
 
 
@@ -76,7 +77,11 @@ def test_rejections_by_reason_are_the_pipelines_candidates(night_and_day) -> Non
         assert row.n_candidates == len(cands) and row.n_rejected == len(rejected)
         reasons = json.loads(row.rejected_reasons)
         assert sum(reasons.values()) == len(rejected)
-        assert set(reasons) == {reason_category(c.reason) for c in rejected}
+        # The record's own counts by check name when the pipeline gives them, else the names
+        # the recorder derives from the candidates themselves.
+        own = mem.result.to_dict().get("rejected_candidates")
+        assert reasons == (own if own is not None else
+                           dict(Counter(rejection_name(c) for c in rejected)))
 
 
 def test_target_distance_is_the_pointing_error(night_and_day) -> None:

@@ -22,8 +22,9 @@ policies), :mod:`viz.features` (anomaly features), :mod:`viz.writer` (stages to 
 :mod:`viz.codecs` (how cube values are stored and read back), :mod:`viz.chunks` (properties,
 log, summary), :mod:`viz.rerun_internals` (Rerun's private API, version-checked),
 :mod:`viz.blueprint` (the layout), :mod:`viz.coords` (pixel to overlay coordinates);
-:mod:`viz.readers` (one recording back), :mod:`viz.summary_table` (many), :mod:`viz.view`
-and :mod:`viz.notebook` (viewing), :mod:`viz.synthetic` (a stand-in pipeline for tests).
+:mod:`viz.readers` (one recording back), :mod:`viz.summary_table` (many: the triage table),
+:mod:`viz.figures` (static matplotlib views of a recording), :mod:`viz.view` and
+:mod:`viz.notebook` (viewing), :mod:`viz.synthetic` (a stand-in pipeline for tests).
 
 Reading back, headless::
 

@@ -20,8 +20,9 @@ import numpy as np
 from giirs import instrument
 from giirs.result import track_positions
 
-__all__ = ["AnomalyThresholds", "FeatureAccumulator", "anomalies", "fit_quality", "frame_features",
-           "reason_category", "record_features", "rejection_features", "robust_range"]
+__all__ = ["AnomalyThresholds", "FeatureAccumulator", "anomalies", "fit_quality",
+           "frame_features", "reason_category", "record_features", "rejection_features",
+           "rejection_name", "robust_range"]
 
 #: Row and column step of the per-frame background median (every 4th: ~5k pixels a frame,
 #: a median stable to about a count at a sixteenth of the cost).
@@ -143,7 +144,7 @@ class FeatureAccumulator:
         rejected = [c for c in cands if not c.accepted]
         self.values["n_candidates"] = len(cands)
         self.values["n_accepted"] = len(cands) - len(rejected)
-        self.values.update(rejection_features(str(getattr(c, "reason", "")) for c in rejected))
+        self.values.update(_rejection_counts(Counter(rejection_name(c) for c in rejected)))
         if self.target_xy is not None:
             tx, ty = self.target_xy
             min_support = 0.5 * self.values.get("n_frames", 24)
@@ -248,6 +249,13 @@ def reason_category(reason: str) -> str:
     """
     head = _NUMBER_OR_PAREN.split(str(reason), maxsplit=1)[0].strip(" :,;<>=")
     return head or "unspecified"
+
+
+def rejection_name(candidate: Any) -> str:
+    """The name of the check that rejected a candidate: its ``check`` when the detector names
+    it, else :func:`reason_category` of its reason sentence."""
+    check = getattr(candidate, "check", None)
+    return str(check) if check else reason_category(str(getattr(candidate, "reason", "")))
 
 
 def rejection_features(reasons: Iterable[str]) -> dict[str, Any]:

@@ -60,6 +60,9 @@ def _candidates(rec: Recording, ax: Any) -> None:
 def stages_figure(rec: Recording, frame: int | None = None) -> Any:
     """Raw frame, noise mask, segmented frame and fused image of a full recording.
 
+    The candidate lines are drawn on the fused image (green: accepted, grey: rejected) and
+    the predicted target position (TARG_X/TARG_Y, at t = 0) as a cyan cross on every panel.
+
     Parameters
     ----------
     rec : Recording
@@ -87,6 +90,10 @@ def stages_figure(rec: Recording, frame: int | None = None) -> Any:
     axes[0][0].set_ylabel("y (px)", fontsize=8)
     if "/fused" in have:
         _candidates(rec, axes[0][-1])
+    target = rec.properties().get("target_xy")
+    if isinstance(target, (list, tuple)) and len(target) == 2:  # the predicted t = 0 position
+        for ax in axes[0]:
+            ax.plot(*target, "+", color="cyan", ms=10, mew=1.2)
     fig.suptitle(str(rec.recording_id), fontsize=10)
     fig.tight_layout()
     return fig
