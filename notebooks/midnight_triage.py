@@ -36,11 +36,12 @@ OUT = Path(os.environ.get("GIIRS_OUT", ROOT / "out" / "notebooks")) / "midnight_
 SMALL = bool(os.environ.get("GIIRS_NOTEBOOK_SMALL"))  # the tests' quick run
 STEP_MINUTES = 90.0 if SMALL else 20.0  # local-time step of the simulated day
 GLARE_STRENGTH = 2.0  # the stronger stray light (if the simulator has it)
-GLARE_STEP_MINUTES = 60.0 if SMALL else 20.0
+GLARE_STEP_MINUTES = 45.0 if SMALL else 10.0  # the night is 22:30-01:30
 N_DRILL = 2 if SMALL else 3  # worst cases drilled into
 SEED = 0
 
 # %%
+import importlib
 import json
 
 import matplotlib.pyplot as plt
@@ -49,7 +50,6 @@ import pandas as pd
 
 plt.rcParams["figure.dpi"] = 80  # keeps the executed notebook small
 
-import giirs.simulate as simulate
 import viz
 import viz.figures
 from giirs.batch import find_sequences, process_files
@@ -64,9 +64,24 @@ from giirs.simulate.straylight import local_solar_time
 # Each sequence is written as FITS with its truth sidecar, as real data would arrive.
 
 # %%
-sets = {"day": day_sequences(PresetOptions(step_minutes=STEP_MINUTES, seed=SEED))}
-glare_night = getattr(simulate, "glare_night", None)  # the stronger-light setting, if present
-if glare_night is not None:
+def simulator(name: str):
+    """A simulator function of this version of giirs, or None (older versions lack some)."""
+    for module in ("giirs.simulate", "giirs.simulate.schedule"):
+        try:
+            found = getattr(importlib.import_module(module), name, None)
+        except ImportError:
+            found = None
+        if found is not None:
+            return found
+    return None
+
+
+paper_day, glare_night = simulator("paper_day"), simulator("glare_night")
+if paper_day is not None:  # the paper's stars and schedule, the calibrated midnight light
+    sets = {"day": paper_day(step_minutes=STEP_MINUTES, seed=SEED)}
+else:  # one synthetic star per sequence under the simulator's midnight light
+    sets = {"day": day_sequences(PresetOptions(step_minutes=STEP_MINUTES, seed=SEED))}
+if glare_night is not None:  # stronger stray light than the paper's
     sets["glare"] = glare_night(strength=GLARE_STRENGTH, step_minutes=GLARE_STEP_MINUTES,
                                 seed=SEED, stars=True)
 else:

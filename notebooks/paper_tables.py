@@ -121,6 +121,7 @@ def plot_reproduction(rep: Reproduction, max_series: int = 6):
         if shown.empty or len(shown) > 40:
             plt.close(fig)
             return None
+        shown.index = [str(i)[:28] for i in shown.index]  # long row names: cut for the axis
         shown.plot.bar(ax=ax, width=0.8, fontsize=7)
         ax.legend(fontsize=7)
         ax.set_xlabel(str(table.index.name or ""), fontsize=8)
@@ -136,5 +137,6 @@ for name in names:
     display(Markdown(rep.to_markdown()))
     if plot_reproduction(rep) is not None:
         plt.show()
-    for path in rep.figures.values():  # the reproduction's own figures
-        display(Image(filename=str(path), width=640))
+    for path in rep.figures.values():  # the reproduction's own figures (and extra tables)
+        if Path(path).suffix == ".png":
+            display(Image(filename=str(path), width=640))

@@ -16,7 +16,7 @@ from giirs.recorder import MemoryRecorder
 from giirs.simulate import make_preset
 from giirs.simulate.background import BackgroundConfig, vignetting_map
 from giirs.simulate.straylight import StrayLightConfig, straylight_cube
-from viz import make_recorder, summarize
+from viz import make_recorder, open_recording, summarize
 from viz.features import frame_features, reason_category, record_features, rejection_name
 from viz.summary_table import SUMMARY_DTYPES
 
@@ -147,3 +147,21 @@ def test_summarize_gives_bad_files_a_row_and_keeps_the_column_types(night_and_da
     for col, dtype in SUMMARY_DTYPES.items():
         assert str(out[col].dtype) == str(pd.Series([], dtype=dtype).dtype), col
     assert out.n_rejected.isna().sum() == 4  # unreadable rows: <NA>, not a float NaN
+
+
+def test_summarize_never_decodes_the_images(night_and_day, tmp_path: Path) -> None:
+    # Damage the first 90 % of a full recording (its image chunks; the summary is written
+    # last, before the footer): the full read loses the cubes, the summary row is intact.
+    _, ctx = night_and_day
+    full = make_recorder("full", tmp_path / "full")
+    process(ctx["seqs"]["single"], recorder=full)
+    data = bytearray(full.path.read_bytes())
+    for i in range(len(data) // 50, 9 * len(data) // 10, 61):
+        data[i] ^= 0xFF
+    bad = tmp_path / "single.rrd"
+    bad.write_bytes(bytes(data))
+    with pytest.warns(RuntimeWarning):
+        assert "/frames/raw" not in open_recording(bad).entities()
+    row = summarize([bad]).iloc[0]
+    assert row.status == "ok" and row.file == "ok" and row.recorded == "full"
+    assert row.n_segmented > 0 and row.saturated_area_px == 0
