@@ -451,10 +451,9 @@ def run(
 
 
 def _plot(sweeps: dict[str, pd.DataFrame], out: Path) -> dict[str, Path]:
-    import matplotlib
+    from giirs.reproduce.figures import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     out.mkdir(parents=True, exist_ok=True)
     fig, axes = plt.subplots(2, 2, figsize=(10, 7.5))

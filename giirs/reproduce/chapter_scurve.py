@@ -335,10 +335,9 @@ def run(
 
 
 def _plot(curves: dict, noisy: tuple, giirs_samples: dict | None, out: Path) -> dict[str, Path]:
-    import matplotlib
+    from giirs.reproduce.figures import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     out.mkdir(parents=True, exist_ok=True)
     n = 3 if giirs_samples is not None else 2

@@ -14,10 +14,18 @@ DPI = 120
 
 
 def pyplot() -> Any:
-    """``matplotlib.pyplot`` on the Agg backend, so that figures are drawn without a display."""
+    """``matplotlib.pyplot`` on the Agg backend, so that figures are drawn without a display.
+
+    Inside a Jupyter kernel the backend is left alone: switching it to Agg there would stop
+    every later figure of the notebook from being shown (the reproductions save their PNGs
+    either way).
+    """
+    import sys
+
     import matplotlib
 
-    matplotlib.use("Agg")
+    if "ipykernel" not in sys.modules:
+        matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     return plt
