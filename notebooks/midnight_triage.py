@@ -43,6 +43,7 @@ SEED = 0
 # %%
 import importlib
 import json
+import shutil
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -86,6 +87,7 @@ if glare_night is not None:  # stronger stray light than the paper's
                                 seed=SEED, stars=True)
 else:
     print("this simulator has no stronger stray-light setting yet: the day only")
+shutil.rmtree(OUT, ignore_errors=True)  # this notebook's folder: no recording of an older run
 truth, files = {}, {}
 for name, pairs in sets.items():
     files[name] = write_outputs(pairs, OUT / "data" / name)

@@ -115,6 +115,8 @@ def plot_reproduction(rep: Reproduction, max_series: int = 6):
         ax.legend(fontsize=7, ncol=2)
     else:
         cols = [c for c in table.columns if table[c].notna().any()]
+        if any("%" in str(c) for c in cols):  # rates beside counts: plot the rates
+            cols = [c for c in cols if "%" in str(c)]
         published = [c for c in cols if PAPER.search(str(c))]
         ours = [c for c in cols if c not in published][: max(1, max_series - len(published))]
         shown = table[published + ours].dropna(how="all")
@@ -123,6 +125,10 @@ def plot_reproduction(rep: Reproduction, max_series: int = 6):
             return None
         shown.index = [str(i)[:28] for i in shown.index]  # long row names: cut for the axis
         shown.plot.bar(ax=ax, width=0.8, fontsize=7)
+        values = shown.to_numpy(dtype=float)
+        positive = values[np.isfinite(values) & (values > 0)]
+        if positive.size and positive.max() > 100 * positive.min():  # quantities of all sizes
+            ax.set_yscale("log")
         ax.legend(fontsize=7)
         ax.set_xlabel(str(table.index.name or ""), fontsize=8)
     ax.set_title(rep.title, fontsize=9)
