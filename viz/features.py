@@ -4,6 +4,12 @@ The ``failures`` policy records a sequence in full when its status is not ok *or
 features say it looks anomalous even though the pipeline was satisfied; the same features are
 stored at ``summary/features`` in every recording so that :func:`viz.summary_table.summarize` can
 tabulate them without decoding any image.
+
+They are what an analyst sorts a night's failures by: the saturated area and its growth, the
+background level and its trend during the sequence (:func:`frame_features`: midnight stray
+light, Section V-A), the rejected candidates by reason (:func:`rejection_features`), the fit's
+residuals and its own misfit verdict (:func:`fit_quality`) and the target's distance to its
+predicted position (:func:`record_features`). Column meanings: ``docs/viz.md``.
 """
 
 from __future__ import annotations
