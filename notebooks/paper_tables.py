@@ -85,20 +85,21 @@ def reproduction(name: str) -> Reproduction:
 # paper); otherwise the published column(s) beside ours as bars.
 
 # %%
-PAPER = re.compile(r"\b(paper|chapter)\b", re.I)
+# Published columns: "paper ...", "chapter ..." (not "paper's method", our implementation).
+PAPER = re.compile(r"\b(paper|chapter)\b(?!'s)", re.I)
 
 
 def _numeric(table: pd.DataFrame) -> pd.DataFrame:
     return table.apply(pd.to_numeric, errors="coerce")
 
 
-def plot_reproduction(rep: Reproduction, max_series: int = 6):
+def plot_reproduction(rep: Reproduction, max_series: int = 8):
     """Ours beside the published numbers, from the reproduction's table."""
     table = _numeric(rep.table)
     rows = [str(r) for r in table.index]
     pairs = [(r, r.replace("(paper)", "(ours)")) for r in rows
              if r.endswith("(paper)") and r.replace("(paper)", "(ours)") in rows]
-    fig, ax = plt.subplots(figsize=(7, 3.2))
+    fig, ax = plt.subplots(figsize=(8, 3.2))
     if pairs:
         x = np.arange(table.shape[1])
         for k, (paper, ours) in enumerate(pairs[:max_series]):
@@ -129,7 +130,7 @@ def plot_reproduction(rep: Reproduction, max_series: int = 6):
         positive = values[np.isfinite(values) & (values > 0)]
         if positive.size and positive.max() > 100 * positive.min():  # quantities of all sizes
             ax.set_yscale("log")
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))  # beside the bars
         ax.set_xlabel(str(table.index.name or ""), fontsize=8)
     ax.set_title(rep.title, fontsize=9)
     fig.tight_layout()
