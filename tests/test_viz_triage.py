@@ -165,3 +165,17 @@ def test_summarize_never_decodes_the_images(night_and_day, tmp_path: Path) -> No
     row = summarize([bad]).iloc[0]
     assert row.status == "ok" and row.file == "ok" and row.recorded == "full"
     assert row.n_segmented > 0 and row.saturated_area_px == 0
+
+
+def test_misfit_columns_are_the_records_own_verdict(night_and_day) -> None:
+    table, ctx = night_and_day
+    for name, mem in ctx["memories"].items():
+        record = mem.result.to_dict()
+        star = record["stars"][record["target"]]
+        misfit = star.get("misfit")
+        row = table.loc[name]
+        if isinstance(misfit, dict):  # the fit reports its chi-square test (issue 11)
+            assert row.misfit == misfit["flagged"]
+            assert row.misfit_p == pytest.approx(misfit["p_value"])
+        else:  # a pipeline without it: the columns are there, empty
+            assert pd.isna(row.misfit) and math.isnan(row.misfit_p)
