@@ -7,7 +7,7 @@ import re
 import numpy as np
 import pytest
 
-from giirs import pipeline
+from giirs import measure, pipeline
 from giirs.pipeline import PipelineConfig, process
 from giirs.recorder import MemoryRecorder
 from giirs.simulate import BackgroundConfig, PixelStar, multi_star_scene
@@ -343,7 +343,7 @@ def test_psf_fit_that_does_not_converge_says_so_in_the_record_and_the_log():
 
 def test_psf_fit_that_moves_too_far_or_fails_says_so(monkeypatch):
     seq, _ = scene([PixelStar(122.8, 165.37, 5.0)], sigma_n=4.0, seed=3)
-    fit_track_psf = pipeline.fit_track_psf
+    fit_track_psf = measure.fit_track_psf
 
     def moved(*args, **kw):  # the fit lands on another spot, 3.5 px away along y
         fit = fit_track_psf(*args, **kw)
@@ -361,11 +361,34 @@ def test_psf_fit_that_moves_too_far_or_fails_says_so(monkeypatch):
                 singular: r"PSF fit failed in its linear algebra \(Singular matrix\)",
                 no_room: r"PSF fit impossible: columns \d+\.\.\d+ leave no room for the fit"}
     for replacement, pattern in expected.items():
-        monkeypatch.setattr(pipeline, "fit_track_psf", replacement)
+        monkeypatch.setattr(measure, "fit_track_psf", replacement)
         rec = MemoryRecorder()
         result = process(seq, recorder=rec)
         reasons, warned = _fallbacks(result, rec)
         assert result.stars[0].extra["method"] == "lsf"
         stands = r"; the line fit \(Eq. 13-14\) stands"
-        assert re.fullmatch(pattern + stands, reasons[0]), reasons[0]
+        # the default estimates the width, so the fit is tried again with the width held
+        held = r"; with the width held at 0\.3 px: "
+        assert re.fullmatch(pattern + held + pattern + stands, reasons[0]), reasons[0]
         assert f"star 0: {reasons[0]}" in warned
+
+
+def test_a_runaway_width_estimate_falls_back_to_the_held_width(monkeypatch):
+    """A free-width fit that leaves its seed is retried with the width held (not the line fit),
+    and the record says so."""
+    seq, truth = scene([PixelStar(122.8, 165.37, 5.0)], sigma_n=4.0, seed=3)
+    fit_track_psf = measure.fit_track_psf
+
+    def runaway(*args, config, **kw):
+        fit = fit_track_psf(*args, config=config, **kw)
+        return fit if config.psf_mode == "fixed" else dataclasses.replace(fit, y0=fit.y0 + 3.5)
+
+    monkeypatch.setattr(measure, "fit_track_psf", runaway)
+    result = process(seq)
+    [star] = result.stars
+    assert star.extra["method"] == "psf"
+    assert re.fullmatch(r"PSF fit moved .* px from its seed \(limit 3 px\); the fit with the "
+                        r"width held at 0\.3 px stands", star.extra["fit_fallback"])
+    x, y = star.fit.at(seq.times)
+    tx, ty = np.asarray(truth.stars[0].x), np.asarray(truth.stars[0].y)
+    assert np.max(np.hypot(x - tx, y - ty)) < 0.1

@@ -36,7 +36,28 @@ __all__ = [
     "utc_for_local_time",
     "straylight_cube",
     "shot_noise_sigma",
+    "Ghost",
+    "ghost_cube",
+    "CALIBRATED_PEAK",
+    "CALIBRATED_WIDTH_H",
+    "MIDNIGHT_RIM_PX",
+    "calibrated_strength",
+    "calibrated_config",
 ]
+
+#: Table 8 calibration (docs/simulator.md, "Calibration to Table 8"): the strength at local
+#: midnight (glow amplitude 0.0147 x 6000 = 88 counts at the source, growing 38 % over a
+#: sequence) and the half width of its Lorentzian fall-off with the time from midnight, hours.
+#: Fitted (``giirs reproduce table8-calibration --full``) so that our implementation of the
+#: paper's method succeeds 72.5 % of the time in 22:30-01:30 and 98.5 % outside (the middles
+#: of Table 8's ranges), from its measured success against strength.
+CALIBRATED_PEAK = 0.0147
+CALIBRATED_WIDTH_H = 4.10
+#: Width of the saturated band at the Sun-facing (low-y) edge at calibrated midnight, pixels
+#: (1.8 % of the frame; the paper gives no figure), narrowing to none where the strength falls
+#: to half its peak (4.1 h from midnight); static within a sequence, so Eq. 4 removes it and
+#: it costs only the stars under it.
+MIDNIGHT_RIM_PX = 6.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,6 +80,10 @@ class StrayLightConfig:
         g, fractional growth of the glow per second.
     shot_gain : float
         Variance of the shot noise per count of stray light (counts).
+    ghosts : tuple of Ghost
+        Saturated ghost images of the Sun (``giirs.simulate.glare``), added to the glow.
+    rim_px : float
+        Width of a saturated band along the low-y edge, pixels (0: none).
     """
 
     strength: float = 0.0
@@ -68,6 +93,8 @@ class StrayLightConfig:
     drift_px_s: float = 3.0
     growth_per_s: float = 0.05
     shot_gain: float = 1.0
+    ghosts: tuple[Ghost, ...] = ()
+    rim_px: float = 0.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.strength) and self.strength >= 0):
@@ -79,6 +106,51 @@ class StrayLightConfig:
     def enabled(self) -> bool:
         """True when the strength is positive."""
         return self.strength > 0
+
+
+@dataclasses.dataclass(frozen=True)
+class Ghost:
+    """A ghost image of the Sun: a flat-topped blob that moves and grows during the sequence.
+
+    Its level is ``amplitude`` inside radius r(t) = radius_px * (1 + growth_per_s * t) of its
+    centre (x + vx t, y + vy t) and falls off as a Gaussian of width ``edge_px`` outside, so
+    an amplitude above 4095 counts saturates a disc that grows and moves: nothing like a star.
+
+    Attributes
+    ----------
+    x, y : float
+        Centre at t = 0, pixels.
+    amplitude : float
+        Level of the core, counts (at stray-light strength 1).
+    radius_px, edge_px : float
+        Core radius at t = 0 and width of its edge, pixels.
+    vx, vy : float
+        Motion of the centre, pixels per second.
+    growth_per_s : float
+        Fractional growth of the radius per second.
+    """
+
+    x: float
+    y: float
+    amplitude: float
+    radius_px: float
+    edge_px: float = 2.0
+    vx: float = 0.0
+    vy: float = 0.0
+    growth_per_s: float = 0.0
+
+
+def ghost_cube(ghosts: tuple[Ghost, ...], times: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """Add the ghosts to ``out`` (C, N_x, N_y) in place, counts; returns ``out``."""
+    ix = np.arange(out.shape[1], dtype=np.float32)[:, None]
+    iy = np.arange(out.shape[2], dtype=np.float32)[None, :]
+    for g in ghosts:
+        for k, t in enumerate(np.asarray(times, dtype=float)):
+            r = g.radius_px * (1.0 + g.growth_per_s * t)
+            d = np.hypot(ix - np.float32(g.x + g.vx * t), iy - np.float32(g.y + g.vy * t))
+            over = np.maximum(d - np.float32(r), 0.0) / np.float32(g.edge_px)
+            out[k] += np.float32(g.amplitude) * np.exp(-0.5 * over * over)
+    return out
 
 
 def straylight_strength(
@@ -176,9 +248,37 @@ def straylight_cube(
         d = np.hypot(ix - np.float32(xs + config.drift_px_s * t), iy - np.float32(ys))
         level = config.strength * config.amplitude * (1.0 + config.growth_per_s * t)
         np.multiply(np.exp(-d / np.float32(config.scale_px)), np.float32(level), out=out[k])
+    if config.ghosts:
+        ghost_cube(config.ghosts, times, out)
     if vignetting_map is not None:
         out *= vignetting_map
+    if config.rim_px > 0:
+        # Whole columns at twice the 12-bit range: saturated whatever the shading and the
+        # noise (a partly lit column would be a bright, noisy line along the drift).
+        out[:, :, : int(round(config.rim_px))] += np.float32(2 * instrument.SATURATION_COUNTS)
     return out
+
+
+def calibrated_strength(local_time_hours: float | np.ndarray) -> float | np.ndarray:
+    """The Table 8 calibrated strength at a local solar time (docs/simulator.md).
+
+    s = CALIBRATED_PEAK / (1 + (dt / CALIBRATED_WIDTH_H)^2), dt the signed hours from local
+    midnight: stray light falls off with the Sun's distance from the line of sight, which
+    grows 15 deg an hour.
+    """
+    t = np.asarray(local_time_hours, dtype=float)
+    dt = np.mod(t + 12.0, 24.0) - 12.0
+    s = CALIBRATED_PEAK / (1.0 + (dt / CALIBRATED_WIDTH_H) ** 2)
+    return float(s) if s.ndim == 0 else s
+
+
+def calibrated_config(local_time_hours: float, scale: float = 1.0) -> StrayLightConfig:
+    """The calibrated stray light of a local time: glow of :func:`calibrated_strength` (times
+    ``scale``) and the saturated rim, ``MIDNIGHT_RIM_PX`` at midnight, none where the strength
+    is half its peak or less."""
+    rel = float(calibrated_strength(local_time_hours)) / CALIBRATED_PEAK
+    return StrayLightConfig(strength=scale * rel * CALIBRATED_PEAK,
+                            rim_px=MIDNIGHT_RIM_PX * max(2.0 * rel - 1.0, 0.0))
 
 
 def shot_noise_sigma(sigma_n: float, stray: np.ndarray, gain: float) -> np.ndarray:
