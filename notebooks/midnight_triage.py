@@ -44,6 +44,7 @@ SEED = 0
 import importlib
 import json
 import shutil
+import warnings
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -104,6 +105,9 @@ print({name: len(f) for name, f in files.items()}, "sequences")
 # fused image, `detector="line"`), each into its own folder.
 
 # %%
+# A PSF fit that runs off on a glare blob overflows an exponential before it is refused; the
+# pipeline handles it (the log says which fit stands), the warning would only clutter this page.
+warnings.filterwarnings("ignore", message="overflow encountered", category=RuntimeWarning)
 METHODS = {"ours": PipelineConfig(), "paper": PipelineConfig(detector="line")}
 results = []
 for name in sets:
