@@ -13,8 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from giirs.commands.options import add_command
-from giirs.sequence import SEQUENCE_SUFFIXES
+from giirs.commands.options import add_command, add_inputs
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,13 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "built from (docs/psf.md). Exit code 0 when written, 1 if fewer than 3 stars could be "
         "fitted, 2 for a usage error.",
     )
-    p.add_argument("inputs", nargs="*", type=Path, metavar="SEQ",
-                   help=f"sequence files ({', '.join(SEQUENCE_SUFFIXES)}), folders of them, or "
-                        "quoted glob patterns")
-    p.add_argument("-r", "--recursive", action="store_true",
-                   help="search the folders given at every depth")
-    p.add_argument("--files-from", type=Path, action="append", default=[], metavar="LIST",
-                   help="a text file naming one input per line; may be repeated")
+    add_inputs(p)
     p.add_argument("--out", type=Path, required=True, metavar="FILE",
                    help="the calibration file to write, e.g. psf.json")
 

@@ -1,5 +1,6 @@
-"""Pieces the ``giirs`` commands share: adding a command, the ``--out`` and ``--no-progress``
-options, and argument types that check their values (argparse errors, exit code 2).
+"""Pieces the ``giirs`` commands share: adding a command, the sequence inputs, the ``--out`` and
+``--no-progress`` options, and argument types that check their values (argparse errors, exit
+code 2).
 
 A command that writes checks its ``--out`` folder with ``giirs.outputs.prepare_output_folder``
 before any work; ``giirs.cli`` turns its ``OutputFolderError`` into one line and exit code 2.
@@ -15,6 +16,7 @@ from typing import Any, TypeVar
 
 __all__ = [
     "add_command",
+    "add_inputs",
     "add_out_option",
     "add_progress_option",
     "argument_type",
@@ -35,6 +37,21 @@ def add_command(
     parser = sub.add_parser(name, help=help, description=description, **kwargs)
     parser.set_defaults(func=run)
     return parser
+
+
+def add_inputs(parser: argparse.ArgumentParser) -> None:
+    """The sequence inputs of a command that reads many (``giirs.batch.find_sequences``): files,
+    folders, quoted glob patterns, ``-r`` and ``--files-from``."""
+    from giirs.sequence import SEQUENCE_SUFFIXES
+
+    parser.add_argument("inputs", nargs="*", type=Path, metavar="SEQ",
+                        help=f"sequence files ({', '.join(SEQUENCE_SUFFIXES)}), folders of them, "
+                             "or quoted glob patterns ('data/2026-*/*.fits', ** for any depth)")
+    parser.add_argument("-r", "--recursive", action="store_true",
+                        help="search the folders given at every depth")
+    parser.add_argument("--files-from", type=Path, action="append", default=[], metavar="LIST",
+                        help="a text file naming one input per line (relative to its folder; "
+                             "# comments); may be repeated")
 
 
 def add_out_option(parser: argparse.ArgumentParser, default: str, what: str) -> None:

@@ -12,9 +12,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from giirs.commands.options import add_command, add_out_option, add_progress_option, positive_int
+from giirs.commands.options import (
+    add_command,
+    add_inputs,
+    add_out_option,
+    add_progress_option,
+    positive_int,
+)
 from giirs.recorder import POLICIES, POLICY_HELP
-from giirs.sequence import SEQUENCE_SUFFIXES
 
 #: Runs of at most this many sequences print one line per sequence before the summary.
 SHOW_ROWS_UP_TO = 50
@@ -48,14 +53,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "or any sequence ended in error, 2 for a usage error (no input, an output folder that "
         "is a file or not writable, a Dask scheduler that does not answer).",
     )
-    p.add_argument("inputs", nargs="*", type=Path, metavar="SEQ",
-                   help=f"sequence files ({', '.join(SEQUENCE_SUFFIXES)}), folders of them, or "
-                        "quoted glob patterns ('data/2026-*/*.fits', ** for any depth)")
-    p.add_argument("-r", "--recursive", action="store_true",
-                   help="search the folders given at every depth")
-    p.add_argument("--files-from", type=Path, action="append", default=[], metavar="LIST",
-                   help="a text file naming one input per line (relative to its folder; "
-                        "# comments); may be repeated")
+    add_inputs(p)
     add_out_option(p, "out", "<name>.result.json, results.parquet, results.csv and recordings")
     add_pipeline_options(p)
     p.add_argument("--scheduler", metavar="ADDRESS", default=None,
