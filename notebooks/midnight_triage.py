@@ -152,17 +152,20 @@ results.groupby(["set", "method"])[["ok", "wrong_centroid"]].sum()
 fig, axes = plt.subplots(1, len(sets), figsize=(6 * len(sets), 3), squeeze=False)
 for ax, name in zip(axes[0], sets, strict=True):
     part = results[results["set"] == name]
+    # hours from local midnight, so that the night is one stretch in the middle of the plot
+    from_midnight = (part["local_time_h"] + 12.0) % 24.0 - 12.0
     for k, (method, group) in enumerate(part.groupby("method")):
-        group = group.sort_values("local_time_h")
-        ax.step(group["local_time_h"], group["ok"].astype(int) + 0.04 * k, where="mid",
+        hours = from_midnight[group.index]
+        ax.plot(hours, group["ok"].astype(int) + 0.05 * (k - 0.5), "o", ms=3, alpha=0.7,
                 label=method)
     strength = [truth[(name, q)]["strength"] for q in part["sequence"]]
     if any(s is not None for s in strength):
         ax2 = ax.twinx()
-        ax2.plot(part["local_time_h"], strength, ".", color="0.6", ms=3)
-        ax2.set_ylabel("stray-light strength", fontsize=8)
-    ax.set_xlabel("local solar time (h)")
-    ax.set_ylabel("success (1 = ok)")
+        ax2.plot(from_midnight, strength, ".", color="0.6", ms=3)
+        ax2.set_ylabel("stray-light strength (grey)", fontsize=8)
+    ax.set_ylim(-0.2, 1.2)
+    ax.set_yticks([0, 1], ["failed", "ok"])
+    ax.set_xlabel("hours from local midnight")
     ax.set_title(f"{name}: success by local time", fontsize=10)
     ax.legend(fontsize=8)
 fig.tight_layout()
