@@ -13,7 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from giirs.commands.options import add_command, add_inputs
+from giirs.commands.options import add_command, add_inputs, find_inputs
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -34,7 +34,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from giirs.batch import find_sequences
     from giirs.psf_calibration import build_calibration
     from giirs.sequence import SequenceError, read_sequence
 
@@ -45,11 +44,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"giirs calibrate: --out {args.out} is a folder; give the file to write",
               file=sys.stderr)
         return 2
-    try:
-        paths = find_sequences(args.inputs, recursive=args.recursive,
-                               list_files=args.files_from)
-    except (FileNotFoundError, UnicodeDecodeError) as exc:
-        print(f"giirs calibrate: {exc}", file=sys.stderr)
+    paths = find_inputs(args, "calibrate")
+    if paths is None:
         return 2
     names: list[str] = []
 

@@ -17,6 +17,7 @@ from typing import Any, TypeVar
 __all__ = [
     "add_command",
     "add_inputs",
+    "find_inputs",
     "add_out_option",
     "add_progress_option",
     "argument_type",
@@ -52,6 +53,21 @@ def add_inputs(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--files-from", type=Path, action="append", default=[], metavar="LIST",
                         help="a text file naming one input per line (relative to its folder; "
                              "# comments); may be repeated")
+
+
+def find_inputs(args: argparse.Namespace, command: str) -> list[Path] | None:
+    """The sequence files named by :func:`add_inputs`'s arguments, or None after printing why
+    they cannot be listed (a missing file or list, an unreadable list) as ``giirs COMMAND: ...``
+    on standard error (the caller exits 2)."""
+    import sys
+
+    from giirs.batch import find_sequences
+
+    try:
+        return find_sequences(args.inputs, recursive=args.recursive, list_files=args.files_from)
+    except (FileNotFoundError, UnicodeDecodeError) as exc:
+        print(f"giirs {command}: {exc}", file=sys.stderr)
+        return None
 
 
 def add_out_option(parser: argparse.ArgumentParser, default: str, what: str) -> None:

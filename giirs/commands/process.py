@@ -17,6 +17,7 @@ from giirs.commands.options import (
     add_inputs,
     add_out_option,
     add_progress_option,
+    find_inputs,
     positive_int,
 )
 from giirs.recorder import POLICIES, POLICY_HELP
@@ -77,7 +78,7 @@ def config_for(method: str):
 
 
 def run(args: argparse.Namespace) -> int:
-    from giirs.batch import find_sequences, run_batch
+    from giirs.batch import run_batch
 
     if not args.inputs and not args.files_from:
         print("giirs process: no input given (SEQ ... or --files-from LIST)", file=sys.stderr)
@@ -86,11 +87,8 @@ def run(args: argparse.Namespace) -> int:
         print("giirs process: --workers is for this machine; with --scheduler the cluster's "
               "workers run the tasks (give one or the other)", file=sys.stderr)
         return 2
-    try:
-        paths = find_sequences(args.inputs, recursive=args.recursive,
-                               list_files=args.files_from)
-    except (FileNotFoundError, UnicodeDecodeError) as exc:
-        print(f"giirs process: {exc}", file=sys.stderr)
+    paths = find_inputs(args, "process")
+    if paths is None:
         return 2
     if not paths:
         print("giirs process: no sequence files found", file=sys.stderr)
