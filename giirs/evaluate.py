@@ -35,6 +35,7 @@ __all__ = [
     "match_frame",
     "count_detections",
     "CentroidErrors",
+    "frame_sigmas",
     "centroid_errors",
     "nearest_star",
     "expected_norm",
@@ -296,11 +297,29 @@ def trajectory_crlb(
         g = g - g.mean(axis=1, keepdims=True)
     g = g.reshape(g.shape[0], -1)
     cov = np.linalg.inv(g @ g.T / var)[:4, :4]
-    gx = np.stack([np.ones_like(tt), tt, np.zeros_like(tt), np.zeros_like(tt)], axis=1)
-    gy = np.stack([np.zeros_like(tt), np.zeros_like(tt), np.ones_like(tt), tt], axis=1)
-    sx = np.sqrt(np.einsum("ij,jk,ik->i", gx, cov, gx))
-    sy = np.sqrt(np.einsum("ij,jk,ik->i", gy, cov, gy))
-    return sx, sy, cov
+    return (*frame_sigmas(cov, tt), cov)
+
+
+def frame_sigmas(covariance: np.ndarray, tt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Standard deviations of x and y at each frame from the covariance of (x0, vx, y0, vy).
+
+    Parameters
+    ----------
+    covariance : ndarray, shape (4, 4)
+        Covariance of the straight track's parameters (pixels, pixels per second).
+    tt : ndarray, shape (C,)
+        Frame times from ``t_ref``, seconds.
+
+    Returns
+    -------
+    sx, sy : ndarray, shape (C,)
+        sqrt(g_i^T C g_i) with g_i = (1, t_i - t_ref, 0, 0) for x, (0, 0, 1, t_i - t_ref) for y.
+    """
+    one, zero = np.ones_like(tt), np.zeros_like(tt)
+    gx = np.stack([one, tt, zero, zero], axis=1)
+    gy = np.stack([zero, zero, one, tt], axis=1)
+    return (np.sqrt(np.einsum("ij,jk,ik->i", gx, covariance, gx)),
+            np.sqrt(np.einsum("ij,jk,ik->i", gy, covariance, gy)))
 
 
 def crlb_errors(sx: np.ndarray, sy: np.ndarray) -> CentroidErrors:

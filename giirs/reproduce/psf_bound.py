@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from giirs import instrument
+from giirs.evaluate import frame_sigmas
 from giirs.geometry import pixel_index
 from giirs.result import track_positions
 from giirs.simulate.psf_families import PsfFamily
@@ -143,8 +144,4 @@ def position_bounds(information: np.ndarray, times: np.ndarray, noise_sigma: flo
     n = 4 if width == "known" else 5
     cov = np.linalg.inv(information[:n, :n] / var)[:4, :4]
     tt = times - (float(np.mean(times)) if t_ref is None else float(t_ref))
-    one, zero = np.ones_like(tt), np.zeros_like(tt)
-    gx = np.stack([one, tt, zero, zero], axis=1)
-    gy = np.stack([zero, zero, one, tt], axis=1)
-    return (np.sqrt(np.einsum("ij,jk,ik->i", gx, cov, gx)),
-            np.sqrt(np.einsum("ij,jk,ik->i", gy, cov, gy)))
+    return frame_sigmas(cov, tt)
