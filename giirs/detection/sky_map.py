@@ -25,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
+from giirs.geometry import pixel_index
 from giirs.robust import row_medians
 
 __all__ = ["NOISE_BLOCK_PX", "GUARD_PX", "STAR_SATURATED_WIDTH_PX", "OBSCURED_NOISE_RATIO",
@@ -165,8 +166,8 @@ def target_obscured(frames: np.ndarray, x: np.ndarray, y: np.ndarray, pixel_sigm
         (:data:`OBSCURED_NOISE_RATIO`), or "".
     """
     n_x, n_y = frames.shape[1:]
-    i = np.clip(np.round(np.asarray(x, float)).astype(int), 0, n_x - 1)
-    j = np.clip(np.round(np.asarray(y, float)).astype(int), 0, n_y - 1)
+    i = np.clip(pixel_index(np.asarray(x, float)), 0, n_x - 1)
+    j = np.clip(pixel_index(np.asarray(y, float)), 0, n_y - 1)
     if saturation is not None:
         guard = saturation_guard(frames, saturation)
         if guard is not None and guard[i, j].any():
