@@ -10,6 +10,7 @@ line each. Exit code 0 when written, 1 when too few stars could be fitted, 2 for
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -64,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"giirs calibrate: {exc}", file=sys.stderr)
         return 1
-    calibration = type(calibration)(**{**calibration.__dict__, "inputs": tuple(names)})
+    calibration = dataclasses.replace(calibration, inputs=tuple(names))  # file names, not SEQIDs
     calibration.save(args.out)
     halo = (f", halo {calibration.halo_sigma:.4f} px holding {calibration.halo_weight:.3f}"
             if calibration.model == "core_halo" else "")
