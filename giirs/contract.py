@@ -203,6 +203,14 @@ def _text(value: Any, key: str, where: str) -> str:
     return str(value)
 
 
+@functools.lru_cache(maxsize=1)
+def _date_range() -> tuple:
+    """``DATE_OBS_RANGE_UTC`` as astropy Times, made once (each costs a quarter millisecond)."""
+    from astropy.time import Time
+
+    return tuple(Time(d, format="isot", scale="utc") for d in DATE_OBS_RANGE_UTC)
+
+
 @functools.lru_cache(maxsize=256)
 def _date_problem(text: str) -> str:
     """'' for a usable DATE-OBS, else what is wrong (cached: a batch repeats its dates)."""
@@ -216,7 +224,7 @@ def _date_problem(text: str) -> str:
             t = Time(text, format="isot", scale="utc")
         except ValueError:
             return "is not an ISO UTC time (YYYY-MM-DDThh:mm:ss[.sss])"
-        low, high = (Time(d, format="isot", scale="utc") for d in DATE_OBS_RANGE_UTC)
+        low, high = _date_range()
         inside = bool(low <= t < high)
     if not inside:
         return (f"is outside {DATE_OBS_RANGE_UTC[0][:10]} .. {DATE_OBS_RANGE_UTC[1][:10]}, the "

@@ -340,7 +340,8 @@ def fit_track_psf(
         if z2 < config.width_test_chi2:
             fixed = dataclasses.replace(config, psf_mode="fixed")
             held = TrackModel(region, pixels, r0, c0, times - init.t_ref, fixed, noise_sigma)
-            refit = _fit(held, fit[0][:4].copy(), fit[6], fixed, refit_outliers=False)
+            refit = _fit(held, held_start(fit[0], fit[2], model), fit[6], fixed,
+                         refit_outliers=False)
             fit = refit[:-1] + (fit[-1] + refit[-1],)
             # the Wald statistic is the held width's test already (asymptotically the score's)
             p_width = pval(z2, model.n_psf)
@@ -372,6 +373,24 @@ def fit_track_psf(
     p_combined = min(1.0, 2.0 * float(np.nanmin([result.p_chi2, p_width])))
     return dataclasses.replace(result, p_width=p_width,
                                p_value=p_combined if np.isfinite(p_width) else result.p_chi2)
+
+
+def held_start(p: np.ndarray, jac: np.ndarray, model: TrackModel) -> np.ndarray:
+    """Where the trajectory moves when the fitted width is set back to the configured one.
+
+    The minimum of the quadratic approximation of the sum of squares about the free fit's
+    solution p with the log width(s) held at the configured values: the trajectory shifts by
+    -A^-1 b (log sigma_0 - log sigma), A and b the trajectory's and the width's blocks of
+    J^T J. Started there, the held fit's Gauss-Newton iterations stop after their first
+    Jacobian instead of taking one more step from the free fit's trajectory.
+    """
+    normal = jac.T @ jac
+    d = np.log(model.sigma_fixed[: model.n_psf]) - p[4:]
+    try:
+        shift = -np.linalg.solve(normal[:4, :4], normal[:4, 4:] @ d)
+    except np.linalg.LinAlgError:
+        return p[:4].copy()
+    return p[:4] + shift
 
 
 #: (p, p_eval, jac, success, message, chi2_frames, frames_used, nfev) of one fit.

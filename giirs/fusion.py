@@ -84,20 +84,30 @@ def comoving_stack(
         # destination rows r with source row r - pad + s inside the detector
         return max(0, pad - s), min(n_x + 2 * pad, n_x + pad - s)
 
-    for i, s in enumerate(shifts.tolist()):
+    # Consecutive frames share a shift (a few pixels of drift over the sequence): each run is
+    # summed in place first, one pass over the cube, and only the run sums are shifted; they
+    # also add up to the total the Eq. 1 mean needs, which then costs no second pass.
+    starts = np.flatnonzero(np.r_[True, shifts[1:] != shifts[:-1]])
+    runs = [(int(shifts[a]), int(a), int(b))
+            for a, b in zip(starts, np.r_[starts[1:], n], strict=True)]
+    total = np.zeros(frames.shape[1:], dtype=acc) if subtract_mean else None
+    run_sum = np.empty(frames.shape[1:], dtype=acc)
+    shift_counts: dict[int, int] = {}
+    for s, a, b in runs:
+        np.sum(frames[a:b], axis=0, dtype=acc, out=run_sum)
+        shift_counts[s] = shift_counts.get(s, 0) + b - a
+        if total is not None:
+            total += run_sum
         lo, hi = rows(s)
         if lo >= hi:
             continue
         src = lo - pad + s
-        np.add(stack[lo:hi], frames[i, src : src + hi - lo], out=stack[lo:hi], casting="unsafe")
-        coverage[lo:hi] += 1
-    values, counts = np.unique(shifts, return_counts=True)
-    shift_counts = list(zip(values.tolist(), counts.tolist(), strict=True))
+        stack[lo:hi] += run_sum[src : src + hi - lo]
+        coverage[lo:hi] += b - a
     if subtract_mean and exact:
-        total = frames.sum(axis=0, dtype=np.int32)
         stack *= n
         part = np.empty_like(total)
-        for s, c in shift_counts:
+        for s, c in shift_counts.items():
             lo, hi = rows(s)
             if lo < hi:
                 src = lo - pad + s
@@ -108,9 +118,9 @@ def comoving_stack(
         return stack, coverage
     stack = stack.astype(np.float32, copy=False)
     if subtract_mean:
-        background = frames.sum(axis=0, dtype=np.float32) / np.float32(n)
+        background = total / np.float32(n)
     if background is not None:
-        for s, c in shift_counts:
+        for s, c in shift_counts.items():
             lo, hi = rows(s)
             if lo < hi:
                 src = lo - pad + s

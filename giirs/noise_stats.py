@@ -130,12 +130,20 @@ def difference_noise(diff: np.ndarray, sample_step: int = 7) -> tuple[float, int
     """
     diff = np.array(diff, dtype=np.float32)
     # the level of each difference from a sample (a changing sky), then the robust scale
-    diff -= np.median(diff[:, ::sample_step], axis=1, keepdims=True)
+    diff -= row_medians(diff[:, ::sample_step])[:, None]
     scale = max(mad_sigma(diff[:, ::sample_step]), 0.5)  # integer differences: MAD may be 0
-    kept = diff[np.abs(diff) <= NOISE_CLIP_SIGMA * scale]
-    if not kept.size:
+    # The values beyond the clip zeroed in place, not gathered (a boolean gather of 0.2 million
+    # values costs more than the rest of this function), and the rest squared in units of the
+    # scale, so that float32 squares of counts near the float32 limit cannot overflow.
+    kept = np.abs(diff) <= np.float32(NOISE_CLIP_SIGMA * scale)
+    n_kept = int(np.count_nonzero(kept))
+    if not n_kept:
         return 0.0, 0
-    return float(np.sqrt(np.mean(kept.astype(np.float64) ** 2) / 2.0)), int(kept.size)
+    diff *= kept
+    diff *= np.float32(1.0 / scale)
+    # float32 pairwise summation: a relative error of ~1e-6, far below the 0.2 % asked for
+    mean_square = float(np.square(diff, out=diff).sum()) / n_kept * scale**2
+    return float(np.sqrt(mean_square / 2.0)), n_kept
 
 
 def sky_level_varies(frames: np.ndarray, noise_sigma: float, step: int = 8) -> bool:

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 from astropy import units as u
-from astropy.coordinates import GCRS, CartesianRepresentation, Distance, SkyCoord
+from astropy.coordinates import GCRS, CartesianRepresentation, Distance, EarthLocation, SkyCoord
 from astropy.time import Time
+from astropy.utils import iers
+
+from giirs import instrument
 
 from giirs.catalog import apparent as ap
 from giirs.catalog.loaders import default_catalog
@@ -14,9 +19,22 @@ from giirs.catalog.loaders import default_catalog
 DATE = "2021-03-15T04:00:00"
 
 
+def _astropy_satellite(date, lon_deg=instrument.FY4A_LONGITUDE_DEG):
+    """The satellite's GCRS position and velocity by astropy alone (its bundled IERS table)."""
+    lon, r = np.radians(lon_deg), instrument.GEO_RADIUS_M
+    site = EarthLocation.from_geocentric(r * np.cos(lon), r * np.sin(lon), 0.0, unit=u.m)
+    with iers.conf.set_temp("auto_download", False), \
+            iers.conf.set_temp("auto_max_age", None), \
+            iers.conf.set_temp("iers_degraded_accuracy", "ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # polar motion beyond the table: its 50-year mean
+        pos, vel = site.get_gcrs_posvel(Time(date, scale="utc"))
+    return pos.xyz.to_value(u.m), vel.xyz.to_value(u.m / u.s)
+
+
 def _astropy(sub, date):
+    """The apparent places by astropy alone, with its own satellite position and velocity."""
     t = Time(date, scale="utc")
-    pos, vel = ap.satellite_gcrs_posvel(date)
+    pos, vel = _astropy_satellite(date)
     c = SkyCoord(ra=sub.ra * u.deg, dec=sub.dec * u.deg,
                  pm_ra_cosdec=sub.pmra * u.mas / u.yr, pm_dec=sub.pmdec * u.mas / u.yr,
                  distance=Distance(parallax=sub.parallax * u.mas), radial_velocity=0 * u.km / u.s,
@@ -49,6 +67,22 @@ def test_sirius_and_satellite():
     assert np.linalg.norm(pos) == pytest.approx(42_164e3, rel=1e-6)
     assert np.linalg.norm(vel) == pytest.approx(3075, abs=5)  # omega r
     assert np.dot(pos, vel) == pytest.approx(0, abs=1e3 * 42_164e3 * 1e-6)
+
+
+@pytest.mark.parametrize("date", ["2017-04-12T03:00:00", "2021-03-15T04:00:00.250",
+                                  "2026-12-31T23:59:59.5"])
+def test_satellite_against_astropy(date):
+    # UT1 - UTC and the polar motion, which ours leaves out, turn the satellite about the pole
+    # by < 15": < 2 km along the orbit, < 0.15 m/s of 3075 (aberration: < 1e-4")
+    pos, vel = ap.satellite_gcrs_posvel(date)
+    ref_pos, ref_vel = _astropy_satellite(date)
+    assert np.linalg.norm(pos - ref_pos) < 2e3
+    assert np.linalg.norm(vel - ref_vel) < 0.15
+    # the same instant given as astropy Time, and a second lon
+    pos_t, _ = ap.satellite_gcrs_posvel(Time(date, scale="utc"))
+    assert np.linalg.norm(pos_t - pos) < 1e-3
+    east, _ = ap.satellite_gcrs_posvel(date, instrument.FY4A_LONGITUDE_DEG + 90.0)
+    assert abs(np.dot(east, pos)) < 1e-6 * 42_164e3**2
 
 
 def test_tuple_input_and_geocentric():

@@ -26,15 +26,13 @@ Detector scale: psi = 56 microrad = 11.55" per pixel, so annual aberration moves
 from __future__ import annotations
 
 import functools
+import re
 import warnings
 from collections.abc import Sequence
 
 import erfa
 import numpy as np
-from astropy import units as u
-from astropy.coordinates import EarthLocation, get_body_barycentric, get_body_barycentric_posvel
 from astropy.time import Time
-from astropy.utils import iers
 
 from giirs import instrument
 from giirs.catalog.hipparcos import HIP2_EPOCH_JYEAR
@@ -56,15 +54,45 @@ ARCSEC_PER_PIXEL: float = float(np.degrees(instrument.PIXEL_ANGLE_RAD) * 3600.0)
 StarInput = GuideCatalog | Sequence[np.ndarray | float]
 
 
+#: Earth's rotation rate, radians per second of UT1 (IERS: 1.00273781191135448 turns a day), the
+#: rate astropy's ``EarthLocation.get_gcrs_posvel`` turns the satellite's position into velocity.
+EARTH_ROTATION_RAD_S = 2.0 * np.pi * 1.00273781191135448 / 86400.0
+_ISO_UTC = re.compile(r"^(\d{4})-(\d{2})-(\d{2})[T ](\d{2}):(\d{2}):(\d{2}(?:\.\d*)?)$")
+
+
+def _utc_jd(date_obs: str | Time) -> tuple[float, float]:
+    """The two-part Julian date of a UTC time: ERFA's calendar conversion for the ISO text of a
+    DATE-OBS (a tenth of a millisecond instead of a quarter for astropy's ``Time``), astropy
+    for anything else."""
+    match = _ISO_UTC.match(date_obs.strip()) if isinstance(date_obs, str) else None
+    if match is None:
+        t = (date_obs if isinstance(date_obs, Time) else Time(date_obs, scale="utc")).utc
+        return float(t.jd1), float(t.jd2)
+    year, month, day, hour, minute = (int(v) for v in match.groups()[:5])
+    return erfa.dtf2d("UTC", year, month, day, hour, minute, float(match.group(6)))
+
+
+def _tt_tdb(utc1: float, utc2: float) -> tuple[float, float, float, float]:
+    """TT and TDB two-part Julian dates of a UTC one; TDB - TT is ERFA's ``dtdb`` at the
+    geocentre, as astropy's ``Time.tdb`` takes it without a location."""
+    tt1, tt2 = erfa.taitt(*erfa.utctai(utc1, utc2))
+    return tt1, tt2, tt1, tt2 + erfa.dtdb(tt1, tt2, 0.0, 0.0, 0.0, 0.0) / 86400.0
+
+
 def satellite_gcrs_posvel(
     date_obs: str | Time, sat_lon_deg: float = instrument.FY4A_LONGITUDE_DEG
 ) -> tuple[np.ndarray, np.ndarray]:
     """Geocentric position and velocity of the geostationary satellite in GCRS.
 
     The satellite sits at r = 42 164 km above the equator at the sub-satellite longitude, fixed
-    in ITRS; astropy's ITRS -> GCRS rotation (with polar motion, Earth rotation angle,
-    precession-nutation) turns it into GCRS and gives its velocity, the Earth-rotation velocity
-    omega x r of about 3.07 km/s.
+    in ITRS. The IAU 2006/2000A celestial-to-intermediate matrix (``erfa.c2i06a``) and the
+    Earth rotation angle (``erfa.era00``) turn it into GCRS, and its velocity is the Earth's
+    rotation about the intermediate pole, omega x r (about 3.07 km/s): astropy's
+    ``EarthLocation.get_gcrs_posvel`` in 0.15 ms instead of 2 ms, without its Earth
+    orientation tables. UT1 is taken as UTC and the polar motion as zero: that turns the
+    satellite about the pole by < 15" (< 1.5 km along its orbit, < 0.1 m/s; the difference to
+    astropy is tested), which changes its aberration by < 1e-4" and the parallax of the
+    nearest star by less, and keeps the pipeline offline for any date.
 
     Parameters
     ----------
@@ -78,44 +106,47 @@ def satellite_gcrs_posvel(
     pos, vel : ndarray, shape (3,)
         GCRS position (m) and velocity (m/s).
     """
-    t = date_obs if isinstance(date_obs, Time) else Time(date_obs, scale="utc")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", erfa.ErfaWarning)  # "dubious year": future leap seconds
+        utc1, utc2 = _utc_jd(date_obs)
+        tt1, tt2, _, _ = _tt_tdb(utc1, utc2)
+    return _satellite(tt1, tt2, utc1, utc2, sat_lon_deg)
+
+
+def _satellite(tt1: float, tt2: float, ut1: float, ut2: float, sat_lon_deg: float
+               ) -> tuple[np.ndarray, np.ndarray]:
+    gcrs_to_cirs = erfa.c2i06a(tt1, tt2)
+    gcrs_to_itrs = erfa.c2tcio(gcrs_to_cirs, erfa.era00(ut1, ut2), np.eye(3))
     lon = np.radians(sat_lon_deg)
     r = instrument.GEO_RADIUS_M
-    site = EarthLocation.from_geocentric(r * np.cos(lon), r * np.sin(lon), 0.0, unit=u.m)
-    # Earth orientation (UT1-UTC < 0.9 s, polar motion < 1") only turns the satellite's
-    # position and velocity about the pole by < 15", which changes its aberration by < 1e-4".
-    # So never download IERS tables (the pipeline must work offline) and accept predicted or
-    # extrapolated values for recent and future dates instead of failing.
-    with iers.conf.set_temp("auto_download", False), \
-            iers.conf.set_temp("auto_max_age", None), \
-            iers.conf.set_temp("iers_degraded_accuracy", "ignore"):
-        pos, vel = site.get_gcrs_posvel(t)
-    return pos.xyz.to_value(u.m), vel.xyz.to_value(u.m / u.s)
+    pos = gcrs_to_itrs.T @ np.array([r * np.cos(lon), r * np.sin(lon), 0.0])
+    # the intermediate pole in GCRS is the third row of the GCRS-to-CIRS matrix
+    vel = EARTH_ROTATION_RAD_S * np.cross(gcrs_to_cirs[2], pos)
+    return pos, vel
 
 
 @functools.lru_cache(maxsize=64)
 def _context(date_obs: str, sat_lon_deg: float | None) -> tuple[np.ndarray, float, float]:
     """Star-independent ERFA astrometry context (``astrom``) and the TDB date, cached.
 
-    ``sat_lon_deg=None`` places the observer at the geocentre (annual effects only).
+    ``sat_lon_deg=None`` places the observer at the geocentre (annual effects only). The
+    Earth's barycentric and heliocentric position and velocity come from ``erfa.epv00``, the
+    ephemeris astropy's GCRS uses by default ("builtin"); all of it in ERFA takes ~0.3 ms
+    where astropy's objects took 3 ms, paid once per DATE-OBS, so once per sequence.
     """
-    t = Time(date_obs, scale="utc")
-    tdb = t.tdb
-    # Same ephemeris path as astropy's GCRS (builtin ephemeris unless configured otherwise).
-    earth_pv = get_body_barycentric_posvel("earth", t)
-    sun = get_body_barycentric("sun", t)
-    eb = earth_pv[0].xyz.to_value(u.au)
-    ev = earth_pv[1].xyz.to_value(u.au / u.day)
-    eh = eb - sun.xyz.to_value(u.au)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", erfa.ErfaWarning)  # "dubious year": future leap seconds
+        utc1, utc2 = _utc_jd(date_obs)
+        tt1, tt2, tdb1, tdb2 = _tt_tdb(utc1, utc2)
+    heliocentric, barycentric = erfa.epv00(tdb1, tdb2)  # au, au / day
     if sat_lon_deg is None:
         pos, vel = np.zeros(3), np.zeros(3)
     else:
-        pos, vel = satellite_gcrs_posvel(t, sat_lon_deg)
+        pos, vel = _satellite(tt1, tt2, utc1, utc2, sat_lon_deg)
     # ERFA apcs takes the observer's geocentric pv in m and m/s, the Earth's in au and au/day.
     pv_obs = np.array((pos, vel), dtype=erfa.dt_pv)
-    ebpv = np.array((eb, ev), dtype=erfa.dt_pv)
-    astrom = erfa.apcs(tdb.jd1, tdb.jd2, pv_obs, ebpv, eh)
-    return astrom, float(tdb.jd1), float(tdb.jd2)
+    astrom = erfa.apcs(tdb1, tdb2, pv_obs, barycentric, heliocentric["p"])
+    return astrom, float(tdb1), float(tdb2)
 
 
 def _star_arrays(stars: StarInput) -> tuple[np.ndarray, ...]:
