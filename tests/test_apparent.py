@@ -12,7 +12,6 @@ from astropy.time import Time
 from astropy.utils import iers
 
 from giirs import instrument
-
 from giirs.catalog import apparent as ap
 from giirs.catalog.loaders import default_catalog
 
