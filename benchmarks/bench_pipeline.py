@@ -6,7 +6,9 @@ stage called directly (Eq. 4 masks, Eq. 5, Eq. 6-7, Eq. 8, the stack detector, t
 detector, COM + LSF of the tracks, the PSF fit), of the whole pipeline (default and paper
 configurations) and of one plain pass over the cube (``frames.sum()``), this one and the
 default pipeline taking turns in the same run, and the PSF-fit time per star.
-``frames.sum()`` is also timed back to back ("repeated", the cube staying in cache).
+The pipeline meets each call's sequence as a batch does (``process_first_sight``: the
+apparent-place context of its DATE-OBS not cached). ``frames.sum()`` is also timed back to
+back ("repeated", the cube staying in cache).
 "COM + LSF" is measured from scratch; in the pipeline the stack detector's checks hand their
 Eq. 4 region and centres of mass on. Goals printed beside: default pipeline <= 10 ms median
 and <= 10 x frames.sum(); PSF fit <= 10 ms per star. Last, the default pipeline over a
@@ -31,6 +33,7 @@ from collections.abc import Callable  # noqa: E402
 import numpy as np  # noqa: E402
 
 from giirs import instrument  # noqa: E402
+from giirs.catalog.apparent import _context  # noqa: E402
 from giirs.detection import DetectionConfig, detect_lines, detect_stack  # noqa: E402
 from giirs.fit import PsfFitConfig, fit_track_psf  # noqa: E402
 from giirs.fusion import fuse  # noqa: E402
@@ -55,6 +58,14 @@ def pin_one_core() -> str:
         return f"pinned to core {min(os.sched_getaffinity(0))}"
     except (AttributeError, OSError):
         return "not pinned"
+
+
+def process_first_sight(seq, config: PipelineConfig | None = None):
+    """``process(seq)`` as a batch meets each sequence: once, so without the apparent-place
+    context of its DATE-OBS cached from an earlier call (``giirs.catalog.apparent``; 0.35 ms),
+    which timing one sequence over and over would otherwise leave out."""
+    _context.cache_clear()
+    return process(seq, config)
 
 
 def scenes() -> dict[str, tuple]:
@@ -150,7 +161,7 @@ def bench_scene(seq, repeat: int) -> dict[str, float]:
     # per call) would leave the allocator and the caches in a state that no run of the default
     # pipeline meets.
     out |= interleaved_ms({"frames.sum()": lambda: frames.sum(),
-                           "pipeline (default)": lambda: process(seq)}, repeat)
+                           "pipeline (default)": lambda: process_first_sight(seq)}, repeat)
     out["pipeline (paper)"] = median_ms(lambda: process(seq, PipelineConfig.paper()), repeat)
     n_fit = len(seeds)
     out["stars fitted"] = float(n_fit)
@@ -166,7 +177,7 @@ def bench_day(repeat: int) -> dict[str, float]:
     per_seq, sums, ratios = [], [], []
     for seq, _ in day_sequences(PresetOptions(seed=0)):
         t = interleaved_ms({"frames.sum()": lambda s=seq: s.frames.sum(),
-                            "pipeline": lambda s=seq: process(s)}, repeat)
+                            "pipeline": lambda s=seq: process_first_sight(s)}, repeat)
         per_seq.append(t["pipeline"])
         sums.append(t["frames.sum()"])
         ratios.append(t["pipeline"] / t["frames.sum()"])

@@ -4,7 +4,9 @@ In the same run as one plain pass over the cube (``frames.sum()``, taking turns 
 pipeline: ``bench_pipeline.interleaved_ms``), per sequence: the day's sequences on the
 paper's schedule outside local midnight (``giirs.simulate.schedule.paper_day``, calibrated
 light), those of its midnight, and a night of the glare at its strongest, G = 2
-(``glare_night``, with stars and star-free). Printed: medians of the time and of the ratio to
+(``glare_night``, with stars and star-free). Each call meets its sequence as a batch does, the
+apparent-place context of its DATE-OBS not cached (``bench_pipeline.process_first_sight``).
+Printed: medians of the time and of the ratio to
 the pass, and the goals (by day <= 10 x, strongest stray light <= 20 x).
 
 Run: ``python benchmarks/bench_straylight.py [--repeat N]``. One core, one BLAS thread.
@@ -24,7 +26,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_pipeline import interleaved_ms, pin_one_core  # noqa: E402
+from bench_pipeline import interleaved_ms, pin_one_core, process_first_sight  # noqa: E402
 
 from giirs.pipeline import process  # noqa: E402
 from giirs.simulate.glare import GLARE_STRENGTHS  # noqa: E402
@@ -39,7 +41,7 @@ def bench(pairs, repeat: int) -> tuple[np.ndarray, np.ndarray]:
     ms, ratio = [], []
     for seq, _ in pairs:
         t = interleaved_ms({"frames.sum()": lambda s=seq: s.frames.sum(),
-                            "pipeline": lambda s=seq: process(s)}, repeat)
+                            "pipeline": lambda s=seq: process_first_sight(s)}, repeat)
         ms.append(t["pipeline"])
         ratio.append(t["pipeline"] / t["frames.sum()"])
     return np.asarray(ms), np.asarray(ratio)
