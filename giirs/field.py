@@ -23,7 +23,6 @@ import numpy as np
 from giirs import instrument, projection
 from giirs.catalog.apparent import apparent_radec
 from giirs.catalog.loaders import GuideCatalog, default_catalog
-from giirs.catalog.partition import ConeSearch
 from giirs.geometry import on_detector
 
 __all__ = [
@@ -41,10 +40,6 @@ _HALF_DIAGONAL_PX = math.hypot(instrument.N_X / 2.0, instrument.N_Y / 2.0)
 #: Largest catalogue-to-apparent shift (proper motion of the fastest stars over ~35 yr plus
 #: aberration), pixels: candidates are searched this much wider on catalogue positions.
 _APPARENT_MARGIN_PX = 40.0
-#: Radius of the cone-search index over the bright stars, degrees: covers the frame's half
-#: diagonal (0.3 deg) with the default margins several times over.
-_INDEX_RADIUS_DEG = 1.5
-
 
 @dataclasses.dataclass(frozen=True)
 class CatalogStars:
@@ -118,12 +113,17 @@ def catalog_distance_deg(
 
 # -- the predicted field -------------------------------------------------------------------------
 @functools.lru_cache(maxsize=8)
-def _bright_index(catalog: GuideCatalog, mag_limit: float, band: str) -> tuple:
-    """Rows brighter than ``mag_limit`` and a cone-search index over them (cached)."""
+def _bright_stars(catalog: GuideCatalog, mag_limit: float, band: str
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Rows brighter than ``mag_limit`` and their unit vectors (contiguous), cached.
+
+    One field is one cone: a dot product with all of them (some 16 000 below V 7) takes
+    0.02 ms, a seventh of a query of the cube partition (``giirs.catalog.ConeSearch``, made for
+    many cones at once).
+    """
     mag = catalog.magnitude(band)
     rows = np.flatnonzero(np.isfinite(mag) & (mag < mag_limit))
-    search = ConeSearch(catalog.unit_vectors[rows], max_radius_deg=_INDEX_RADIUS_DEG)
-    return rows, search
+    return rows, np.ascontiguousarray(catalog.unit_vectors[rows])
 
 
 def predict_field(
@@ -167,16 +167,12 @@ def predict_field(
         The candidate stars, sorted by magnitude (brightest first).
     """
     catalog = catalog if catalog is not None else default_catalog()
-    rows_all, search = _bright_index(catalog, float(mag_limit), band)
+    rows_all, units = _bright_stars(catalog, float(mag_limit), band)
     ra_t, dec_t = projection.los_at(los_ra, los_dec, t_ref)
     radius_px = _HALF_DIAGONAL_PX + margin_px + _APPARENT_MARGIN_PX
-    radius = math.degrees(radius_px * instrument.PIXEL_ANGLE_RAD)
-    if radius <= search.max_radius_deg:
-        local = search.cone(float(ra_t), float(dec_t), radius)
-    else:  # very large margins: test every bright star
-        q = projection.radec_to_unit(float(ra_t), float(dec_t))
-        local = np.flatnonzero(catalog.unit_vectors[rows_all] @ q >= math.cos(math.radians(radius)))
-    rows = rows_all[local]
+    boresight = projection.radec_to_unit(float(ra_t), float(dec_t))
+    cos_radius = math.cos(radius_px * instrument.PIXEL_ANGLE_RAD)
+    rows = rows_all[np.flatnonzero(units @ boresight >= cos_radius)]
     sub = catalog.subset(rows)
     ra, dec = apparent_radec(sub, date_obs, sat_lon)
     x, y = projection.radec_to_pixel(ra, dec, float(ra_t), dec_t)
