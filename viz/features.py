@@ -25,14 +25,16 @@ import numpy as np
 
 from giirs import instrument
 from giirs.result import track_positions
+from giirs.robust import row_medians
 
 __all__ = ["AnomalyThresholds", "FeatureAccumulator", "anomalies", "fit_quality",
            "frame_features", "reason_category", "record_features", "rejection_features",
            "rejection_name", "robust_range"]
 
-#: Row and column step of the per-frame background median (every 4th: ~5k pixels a frame,
-#: a median stable to about a count at a sixteenth of the cost).
-BACKGROUND_STEP = 4
+#: Row and column step of the per-frame background median (every 8th: ~1,300 pixels a frame,
+#: whose median has a standard error of 1.25 sigma / 36, a fifth of a count at sigma_n = 6,
+#: at a 64th of the cost of every pixel).
+BACKGROUND_STEP = 8
 #: Where a rejection reason's words end: its first number or parenthesis.
 _NUMBER_OR_PAREN = re.compile(r"[-+]?\d|\(")
 #: Record key of the pipeline's rejected candidates counted by check ({name: count}).
@@ -223,10 +225,14 @@ def frame_features(frames: np.ndarray, times: np.ndarray | None = None) -> dict[
     frames = np.asarray(frames)
     c = int(frames.shape[0])
     t = np.full(c, math.nan) if times is None else np.asarray(times, float)
-    # Every saturated pixel counts (a full pass, as cheap as the pipeline's own check).
-    area = np.count_nonzero(frames >= instrument.SATURATION_COUNTS, axis=(1, 2))
-    # The median of every 4th row and column (~5k pixels a frame) is stable to a count.
-    level = np.median(frames[:, ::BACKGROUND_STEP, ::BACKGROUND_STEP], axis=(1, 2))
+    # Every saturated pixel counts; most cubes have none, which one max() (a tenth of the
+    # comparison's cost) tells.
+    if c and frames.max() >= instrument.SATURATION_COUNTS:
+        area = np.count_nonzero(frames >= instrument.SATURATION_COUNTS, axis=(1, 2))
+    else:
+        area = np.zeros(c, dtype=np.int64)
+    sample = frames[:, ::BACKGROUND_STEP, ::BACKGROUND_STEP]
+    level = row_medians(sample.reshape(c, -1).astype(np.float64)) if c else np.zeros(0)
     return {
         "n_frames": c,
         "saturated_fraction": float(area.sum() / frames.size) if frames.size else math.nan,
