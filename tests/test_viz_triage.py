@@ -179,3 +179,22 @@ def test_misfit_columns_are_the_records_own_verdict(night_and_day) -> None:
             assert row.misfit_p == pytest.approx(misfit["p_value"])
         else:  # a pipeline without it: the columns are there, empty
             assert pd.isna(row.misfit) and math.isnan(row.misfit_p)
+
+
+def test_frame_features_count_every_saturated_sample() -> None:
+    # A saturating star track, a blob growing frame by frame and one hot pixel: the counts of
+    # the features' two-step search equal the plain comparison of every sample.
+    rng = np.random.default_rng(3)
+    c = 8
+    frames = rng.integers(280, 320, (c, *instrument.FRAME_SHAPE)).astype(np.uint16)
+    full = instrument.SATURATION_COUNTS
+    for i in range(c):
+        frames[i, 100 + i, 40:42] = full  # a bright star drifting along x
+        frames[i, 200 : 200 + 3 * i, 300:320] = full  # a glow growing with the sequence
+    frames[5, 7, 7] = full
+    f = frame_features(frames, np.arange(c) / 3.0)
+    truth = np.count_nonzero(frames >= full, axis=(1, 2))
+    assert f["saturated_area_max_px"] == truth.max() == 2 + 3 * (c - 1) * 20
+    assert f["saturated_area_px"] == pytest.approx(truth.mean(), abs=1e-12)
+    assert f["saturated_fraction"] == pytest.approx(truth.sum() / frames.size, abs=1e-15)
+    assert f["saturated_growth_px_s"] == pytest.approx(180.0, rel=1e-3)  # 60 px a frame, 3 Hz

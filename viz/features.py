@@ -225,12 +225,16 @@ def frame_features(frames: np.ndarray, times: np.ndarray | None = None) -> dict[
     frames = np.asarray(frames)
     c = int(frames.shape[0])
     t = np.full(c, math.nan) if times is None else np.asarray(times, float)
-    # Every saturated pixel counts; most cubes have none, which one max() (a tenth of the
-    # comparison's cost) tells.
+    # Every saturated pixel counts. Most cubes have none, which one max() tells; otherwise the
+    # pixels that saturate in some frame are found by the cube's maximum over time and only
+    # they are counted frame by frame (a few dozen for a bright star): each step a fraction
+    # of the cost of comparing every sample.
+    area = np.zeros(c, dtype=np.int64)
     if c and frames.max() >= instrument.SATURATION_COUNTS:
-        area = np.count_nonzero(frames >= instrument.SATURATION_COUNTS, axis=(1, 2))
-    else:
-        area = np.zeros(c, dtype=np.int64)
+        ever = np.flatnonzero(frames.max(axis=0).ravel() >= instrument.SATURATION_COUNTS)
+        if ever.size:
+            area = np.count_nonzero(frames.reshape(c, -1)[:, ever]
+                                    >= instrument.SATURATION_COUNTS, axis=1)
     sample = frames[:, ::BACKGROUND_STEP, ::BACKGROUND_STEP]
     level = row_medians(sample.reshape(c, -1).astype(np.float64)) if c else np.zeros(0)
     return {
