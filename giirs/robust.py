@@ -37,19 +37,26 @@ def median(values: np.ndarray) -> float:
     return 0.5 * (float(part[:k].max()) + float(part[k]))
 
 
-def row_medians(values: np.ndarray) -> np.ndarray:
+def row_medians(values: np.ndarray, overwrite: bool = False) -> np.ndarray:
     """Median of each row of a 2-D array (``np.median(values, axis=1)`` for finite data).
 
     Parameters
     ----------
     values : ndarray, shape (n, m), m >= 1
+    overwrite : bool
+        Partition ``values`` in place (C-contiguous only), as ``np.median``'s
+        ``overwrite_input``: no copy.
 
     Returns
     -------
     ndarray, shape (n,)
     """
     k = values.shape[1] // 2
-    part = np.partition(values, k, axis=1)
+    if overwrite:
+        values.partition(k, axis=1)
+        part = values
+    else:
+        part = np.partition(values, k, axis=1)
     if values.shape[1] % 2:
         return part[:, k]
     return 0.5 * (part[:, :k].max(axis=1) + part[:, k])

@@ -29,8 +29,8 @@ from giirs.geometry import pixel_index
 from giirs.robust import row_medians
 
 __all__ = ["NOISE_BLOCK_PX", "GUARD_PX", "STAR_SATURATED_WIDTH_PX", "OBSCURED_NOISE_RATIO",
-           "DARK_PERCENTILE", "noise_ratio_map", "dark_sky_sigma", "saturation_guard",
-           "target_obscured"]
+           "DARK_PERCENTILE", "noise_ratio_map", "noise_ratio_blocks", "divide_by_noise_ratio",
+           "dark_sky_sigma", "saturation_guard", "target_obscured"]
 
 #: Side of the blocks of the noise map, pixels: the glow changes over tens of pixels.
 NOISE_BLOCK_PX = 16
@@ -70,10 +70,51 @@ def noise_ratio_map(frames: np.ndarray, pixel_sigma: float) -> np.ndarray:
 
     Returns
     -------
-    ndarray, shape (N_x, N_y), float32 (do not modify: it is kept for the next call)
+    ndarray, shape (N_x, N_y), float32
+        Constant over blocks of :data:`NOISE_BLOCK_PX`; the rows and columns past the last
+        whole block take the edge block's value.
     """
+    ratio = noise_ratio_blocks(frames, pixel_sigma)
+    n_x, n_y = frames.shape[1:]
+    return ratio[_block_of(np.arange(n_x), ratio.shape[0])][:, _block_of(np.arange(n_y),
+                                                                         ratio.shape[1])]
+
+
+def noise_ratio_blocks(frames: np.ndarray, pixel_sigma: float) -> np.ndarray:
+    """:func:`noise_ratio_map` per block: shape (N_x // 16, N_y // 16) (at least 1 x 1),
+    float32 (do not modify: it is kept for the next call)."""
     return _remembered("noise", frames, pixel_sigma,
                        lambda: _noise_ratio_map(frames, pixel_sigma))[0]
+
+
+def divide_by_noise_ratio(image: np.ndarray, frames: np.ndarray, pixel_sigma: float,
+                          row_offset: int = 0) -> np.ndarray:
+    """``image`` divided in place by :func:`noise_ratio_map`, its row r by the map's row
+    r - ``row_offset`` (clipped to the detector: a padded stack's extra rows take the edge's).
+
+    The same numbers as ``image /= noise_ratio_map(...)[rows]``, one band of a block's rows
+    at a time: no full-size map and no gathered copy of it.
+
+    Parameters
+    ----------
+    image : ndarray, shape (R, N_y), float32
+    frames : ndarray, shape (C, N_x, N_y)
+    pixel_sigma : float
+    row_offset : int
+
+    Returns
+    -------
+    ndarray
+        ``image``.
+    """
+    ratio = noise_ratio_blocks(frames, pixel_sigma)
+    nbx, nby = ratio.shape
+    by_column = ratio[:, _block_of(np.arange(image.shape[1]), nby)]  # (nbx, N_y), small
+    for b in range(nbx):
+        lo = 0 if b == 0 else row_offset + b * NOISE_BLOCK_PX
+        hi = image.shape[0] if b == nbx - 1 else row_offset + (b + 1) * NOISE_BLOCK_PX
+        image[lo:hi] /= by_column[b]
+    return image
 
 
 def dark_sky_sigma(frames: np.ndarray, pixel_sigma: float) -> float:
@@ -83,27 +124,42 @@ def dark_sky_sigma(frames: np.ndarray, pixel_sigma: float) -> float:
                        lambda: _noise_ratio_map(frames, pixel_sigma))[1]
 
 
+def _block_of(index: np.ndarray, n_blocks: int) -> np.ndarray:
+    """The noise map's block of pixel ``index``, the pixels past the last block in it."""
+    return np.minimum(index // NOISE_BLOCK_PX, n_blocks - 1)
+
+
 def _noise_ratio_map(frames: np.ndarray, pixel_sigma: float) -> tuple[np.ndarray, float]:
-    n_x, n_y = frames.shape[1:]
-    sub = frames[::_FRAME_STEP, ::_SAMPLE, ::_SAMPLE].astype(np.float32)
-    diff = np.diff(sub, axis=0)  # frame differences: the fixed pattern cancels
-    # ... and the sky's steady growth is their mean per pixel: it is no noise
-    diff -= diff.mean(axis=0)
-    np.abs(diff, out=diff)
+    """(ratio per block, float32; the darkest sky's noise, counts)."""
     b = NOISE_BLOCK_PX // _SAMPLE
-    nbx, nby = max(diff.shape[1] // b, 1), max(diff.shape[2] // b, 1)
-    cut = diff[:, : nbx * b, : nby * b]  # whole blocks; the last rows repeat the edge block
-    blocks = cut.reshape(cut.shape[0], nbx, b, nby, b).transpose(1, 3, 0, 2, 4)
-    # |difference of two frames| has median 0.6745 sqrt(2) sigma.
-    sigma = row_medians(blocks.reshape(nbx * nby, -1)).reshape(nbx, nby) / (
-        0.6745 * np.sqrt(2.0))
-    ratio = np.maximum(sigma / max(pixel_sigma, 1e-6), 1.0)
-    full = np.repeat(np.repeat(ratio, NOISE_BLOCK_PX, axis=0), NOISE_BLOCK_PX, axis=1)
-    full = np.pad(full, ((0, max(n_x - full.shape[0], 0)), (0, max(n_y - full.shape[1], 0))),
-                  mode="edge")
+    nbx = max(-(-frames.shape[1] // _SAMPLE) // b, 1)
+    nby = max(-(-frames.shape[2] // _SAMPLE) // b, 1)
+    sub = frames[::_FRAME_STEP, : nbx * NOISE_BLOCK_PX : _SAMPLE,
+                 : nby * NOISE_BLOCK_PX : _SAMPLE]  # whole blocks only
+    m = sub.shape[0] - 1
+    # (block row, block column, frame, row, column): a view, each block's samples together
+    blocks = sub.reshape(m + 1, nbx, b, nby, b).transpose(1, 3, 0, 2, 4)
+    exact = frames.dtype.kind in "iu" and frames.dtype.itemsize <= 2
+    # frame differences: the fixed pattern cancels, and the sky's steady growth is their mean
+    # per pixel; |difference of two frames| has median 0.6745 sqrt(2) sigma.
+    if exact:
+        # Integer counts: m times the deviation of each frame difference from its pixel's
+        # mean, |m d - sum d| (the sum telescopes to last - first), is an exact integer, and
+        # np.partition on int32 is ~2.6 x faster than on float32. Written straight in block
+        # order: one array, no float32 copy of the samples.
+        dev = np.subtract(blocks[:, :, 1:], blocks[:, :, :-1], dtype=np.int32)
+        dev *= m
+        dev -= np.subtract(blocks[:, :, -1], blocks[:, :, 0], dtype=np.int32)[:, :, None]
+    else:
+        dev = np.diff(blocks.astype(np.float32), axis=2)
+        dev -= dev.mean(axis=2, keepdims=True)
+    np.abs(dev, out=dev)
+    median = row_medians(dev.reshape(nbx * nby, -1), overwrite=True).reshape(nbx, nby)
+    sigma = (median / m if exact else median) / (0.6745 * np.sqrt(2.0))
+    ratio = np.maximum(sigma / max(pixel_sigma, 1e-6), 1.0).astype(np.float32)
     lit = sigma[sigma > 0]  # a saturated block does not change at all
     dark = float(np.percentile(lit, DARK_PERCENTILE)) if lit.size else 0.0
-    return full[:n_x, :n_y].astype(np.float32), max(dark, 1e-6)
+    return ratio, max(dark, 1e-6)
 
 
 def saturation_guard(frames: np.ndarray, saturation: float) -> np.ndarray | None:
@@ -173,7 +229,9 @@ def target_obscured(frames: np.ndarray, x: np.ndarray, y: np.ndarray, pixel_sigm
         if guard is not None and guard[i, j].any():
             return (f"the predicted track passes within {GUARD_PX} px of a saturated "
                     "stray-light structure")
-    local = float(noise_ratio_map(frames, pixel_sigma)[i, j].max()) * pixel_sigma
+    ratio = noise_ratio_blocks(frames, pixel_sigma)
+    local = float(ratio[_block_of(i, ratio.shape[0]), _block_of(j, ratio.shape[1])].max()
+                  ) * pixel_sigma
     ratio = local / dark_sky_sigma(frames, pixel_sigma)
     if ratio >= OBSCURED_NOISE_RATIO:
         return (f"stray light at the predicted track: local noise {local:.0f} counts, "

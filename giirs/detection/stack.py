@@ -26,7 +26,7 @@ from giirs.detection.frame_checks import (
     track_evidence,
 )
 from giirs.detection.point_source import check_point_source
-from giirs.detection.sky_map import noise_ratio_map, saturation_guard
+from giirs.detection.sky_map import divide_by_noise_ratio, saturation_guard
 from giirs.detection.stack_image import concentration, normalised_stack, stack_peaks
 from giirs.geometry import pixel_index
 from giirs.noise import exclusion_counts
@@ -109,11 +109,10 @@ def detect_stack(
     if local_background and config.sky_maps:
         # Under a changing sky: the SNR against the local noise, none next to saturated
         # structures (giirs.detection.sky_map), so that the candidates go to the dark sky.
-        rows = np.clip(np.arange(norm.shape[0]) - pad, 0, shape[0] - 1)
-        norm /= noise_ratio_map(frames, max(sigma_pix, instrument.ROUNDING_SIGMA))[rows]
+        divide_by_noise_ratio(norm, frames, max(sigma_pix, instrument.ROUNDING_SIGMA), pad)
         guard = None if saturation is None else saturation_guard(frames, saturation)
         if guard is not None:
-            norm[guard[rows]] = 0.0
+            norm[guard[np.clip(np.arange(norm.shape[0]) - pad, 0, shape[0] - 1)]] = 0.0
     peaks = stack_peaks(norm, along_x, config.candidate_sigma, config.max_candidates,
                         config.min_separation_px)
     counts = exclusion_counts(frames.shape[0], n_s)
