@@ -92,17 +92,30 @@ def comoving_stack(
             for a, b in zip(starts, np.r_[starts[1:], n], strict=True)]
     total = np.zeros(frames.shape[1:], dtype=acc) if subtract_mean else None
     run_sum = np.empty(frames.shape[1:], dtype=acc)
+    # A run of unsigned counts (up to 16 bits) whose sum cannot overflow is added up in uint16,
+    # frame by frame: ~4 x faster than np.sum's cast to int32 (measured on 2-3 frame runs), exact.
+    longest = max(b - a for _, a, b in runs)
+    short_sum = (np.empty(frames.shape[1:], dtype=np.uint16)
+                 if exact and frames.dtype.kind == "u"
+                 and longest * int(frames.max(initial=0)) <= np.iinfo(np.uint16).max else None)
     shift_counts: dict[int, int] = {}
     for s, a, b in runs:
-        np.sum(frames[a:b], axis=0, dtype=acc, out=run_sum)
+        if short_sum is None:
+            run = np.sum(frames[a:b], axis=0, dtype=acc, out=run_sum)
+        elif b - a == 1:
+            run = frames[a]
+        else:
+            run = np.add(frames[a], frames[a + 1], out=short_sum, dtype=np.uint16)
+            for i in range(a + 2, b):
+                np.add(run, frames[i], out=run, dtype=np.uint16)
         shift_counts[s] = shift_counts.get(s, 0) + b - a
         if total is not None:
-            total += run_sum
+            total += run
         lo, hi = rows(s)
         if lo >= hi:
             continue
         src = lo - pad + s
-        stack[lo:hi] += run_sum[src : src + hi - lo]
+        stack[lo:hi] += run[src : src + hi - lo]
         coverage[lo:hi] += b - a
     if subtract_mean and exact:
         stack *= n
