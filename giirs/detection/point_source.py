@@ -38,7 +38,7 @@ from collections.abc import Callable, Iterable
 import numpy as np
 
 from giirs.geometry import pixel_index
-from giirs.robust import row_medians
+from giirs.robust import median, row_medians
 
 __all__ = ["CHECKS", "SATURATED_RING_PX", "MAX_PROFILE_WIDTH_PX", "MAX_FLUX_SCATTER",
            "MAX_FLUX_CHI2", "MIN_LOCAL_SNR", "saturated_surroundings", "profile_width",
@@ -99,10 +99,11 @@ def saturated_surroundings(frames: np.ndarray, x: np.ndarray, y: np.ndarray,
     if saturation is None or not np.isfinite(x).any():
         return ""
     # the usual case first: nothing saturated in the box around the whole track
-    i0 = max(int(np.nanmin(x)) - _HALF - 1, 0)
-    i1 = int(np.nanmax(x)) + _HALF + 2
-    j0 = max(int(np.nanmin(y)) - _HALF - 1, 0)
-    j1 = int(np.nanmax(y)) + _HALF + 2
+    # (fmin/fmax skip NaN as nanmin/nanmax do, without their copies and checks)
+    i0 = max(int(np.fmin.reduce(x)) - _HALF - 1, 0)
+    i1 = int(np.fmax.reduce(x)) + _HALF + 2
+    j0 = max(int(np.fmin.reduce(y)) - _HALF - 1, 0)
+    j1 = int(np.fmax.reduce(y)) + _HALF + 2
     if frames[:, i0:i1, j0:j1].max(initial=0) < saturation:
         return ""
     box = _boxes(frames, x, y, _HALF)
@@ -134,7 +135,7 @@ def profile_width(stack: np.ndarray, i: int, j: int) -> str:
     box = stack[max(i - 3, 0): i + 4, c0:c1].astype(float)
     if box.size == 0:
         return ""
-    prof = stack[r0:r1, c0:c1].astype(float).sum(axis=0) - (r1 - r0) * float(np.median(box))
+    prof = stack[r0:r1, c0:c1].astype(float).sum(axis=0) - (r1 - r0) * median(box)
     cols = np.arange(c0, c1) - j
     centre = int(np.flatnonzero(cols == 0)[0])
     lo = hi = centre
@@ -162,10 +163,10 @@ def flux_consistency(flux: np.ndarray, sigma_f: np.ndarray) -> str:
     if good.sum() < 3:
         return ""
     f, s = flux[good], sigma_f[good]
-    med = float(np.median(f))
+    med = median(f)
     if med <= 0:
         return f"median per-frame flux {med:.1f} counts is not positive"
-    scatter = 1.4826 * float(np.median(np.abs(f - med))) / med
+    scatter = 1.4826 * median(np.abs(f - med)) / med
     chi2 = float(np.mean(((f - med) / s) ** 2))
     if scatter > MAX_FLUX_SCATTER and chi2 > MAX_FLUX_CHI2:
         return (f"per-frame flux scatters by {100 * scatter:.0f} % of its median (limit "
@@ -206,7 +207,7 @@ def local_snr(denoised: np.ndarray, x: np.ndarray, y: np.ndarray, origin: tuple[
         spread[whole] = 1.4826 * row_medians(np.abs(v - row_medians(v)[:, None]))
     for k in np.flatnonzero(finite.any(axis=1) & ~whole):  # rings cut by the region's edge
         v = vals[k][finite[k]]
-        spread[k] = 1.4826 * float(np.median(np.abs(v - np.median(v))))
+        spread[k] = 1.4826 * median(np.abs(v - median(v)))
     good = np.isfinite(flux) & np.isfinite(spread)
     if good.sum() < 3:
         return ""
