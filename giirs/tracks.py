@@ -161,9 +161,9 @@ def roi_for_tracks(
     x: np.ndarray, y: np.ndarray, shape: tuple[int, int], margin: int = TRACK_MARGIN_PX
 ) -> list[RegionOfInterest]:
     """:func:`roi_for_track` of every row of ``x, y`` (shape (K, C); NaN positions ignored)."""
-    with np.errstate(invalid="ignore"):
-        x_lo, x_hi = np.nanmin(x, axis=1), np.nanmax(x, axis=1)
-        y_lo, y_hi = np.nanmin(y, axis=1), np.nanmax(y, axis=1)
+    # fmin/fmax skip NaN as nanmin/nanmax do, without their copies and checks
+    x_lo, x_hi = np.fmin.reduce(x, axis=1), np.fmax.reduce(x, axis=1)
+    y_lo, y_hi = np.fmin.reduce(y, axis=1), np.fmax.reduce(y, axis=1)
     r0 = np.maximum(np.floor(x_lo).astype(int) - margin, 0)
     r1 = np.maximum(np.minimum(np.ceil(x_hi).astype(int) + margin + 1, shape[0]), r0 + 1)
     c0 = np.maximum(np.floor(y_lo).astype(int) - margin, 0)

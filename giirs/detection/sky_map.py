@@ -120,8 +120,12 @@ def divide_by_noise_ratio(image: np.ndarray, frames: np.ndarray, pixel_sigma: fl
 def dark_sky_sigma(frames: np.ndarray, pixel_sigma: float) -> float:
     """The noise of the darkest sky of the frame, counts: the :data:`DARK_PERCENTILE` of the
     noise map's blocks (what a star away from the stray light sees)."""
-    return _remembered("noise", frames, pixel_sigma,
-                       lambda: _noise_ratio_map(frames, pixel_sigma))[1]
+    sigma = _remembered("noise", frames, pixel_sigma,
+                        lambda: _noise_ratio_map(frames, pixel_sigma))[1]
+    lit = sigma[sigma > 0]  # a saturated block does not change at all
+    # (only here, not with the map: the pipeline asks for it when a target is missing)
+    dark = float(np.percentile(lit, DARK_PERCENTILE)) if lit.size else 0.0
+    return max(dark, 1e-6)
 
 
 def _block_of(index: np.ndarray, n_blocks: int) -> np.ndarray:
@@ -129,8 +133,8 @@ def _block_of(index: np.ndarray, n_blocks: int) -> np.ndarray:
     return np.minimum(index // NOISE_BLOCK_PX, n_blocks - 1)
 
 
-def _noise_ratio_map(frames: np.ndarray, pixel_sigma: float) -> tuple[np.ndarray, float]:
-    """(ratio per block, float32; the darkest sky's noise, counts)."""
+def _noise_ratio_map(frames: np.ndarray, pixel_sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """(ratio per block, float32; the noise per block, counts)."""
     b = NOISE_BLOCK_PX // _SAMPLE
     nbx = max(-(-frames.shape[1] // _SAMPLE) // b, 1)
     nby = max(-(-frames.shape[2] // _SAMPLE) // b, 1)
@@ -157,9 +161,7 @@ def _noise_ratio_map(frames: np.ndarray, pixel_sigma: float) -> tuple[np.ndarray
     median = row_medians(dev.reshape(nbx * nby, -1), overwrite=True).reshape(nbx, nby)
     sigma = (median / m if exact else median) / (0.6745 * np.sqrt(2.0))
     ratio = np.maximum(sigma / max(pixel_sigma, 1e-6), 1.0).astype(np.float32)
-    lit = sigma[sigma > 0]  # a saturated block does not change at all
-    dark = float(np.percentile(lit, DARK_PERCENTILE)) if lit.size else 0.0
-    return ratio, max(dark, 1e-6)
+    return ratio, sigma
 
 
 def saturation_guard(frames: np.ndarray, saturation: float) -> np.ndarray | None:
