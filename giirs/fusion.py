@@ -92,15 +92,31 @@ def comoving_stack(
             for a, b in zip(starts, np.r_[starts[1:], n], strict=True)]
     total = np.zeros(frames.shape[1:], dtype=acc) if subtract_mean else None
     run_sum = np.empty(frames.shape[1:], dtype=acc)
-    # A run of unsigned counts (up to 16 bits) whose sum cannot overflow is added up in uint16,
-    # frame by frame: ~4 x faster than np.sum's cast to int32 (measured on 2-3 frame runs), exact.
+    # Unsigned counts of up to 16 bits are added in uint16 while the sum cannot overflow
+    # (``limit`` frames): the runs frame by frame (~4 x faster than np.sum's cast to int32 on
+    # 2-3 frame runs), and the shifted runs into uint16 partial sums (~3 x faster than adding
+    # uint16 into int32), flushed into the int32 sums every ``limit`` frames. Exact.
     longest = max(b - a for _, a, b in runs)
-    short_sum = (np.empty(frames.shape[1:], dtype=np.uint16)
-                 if exact and frames.dtype.kind == "u"
-                 and longest * int(frames.max(initial=0)) <= np.iinfo(np.uint16).max else None)
+    limit = (np.iinfo(np.uint16).max // max(int(frames.max(initial=0)), 1)
+             if exact and frames.dtype.kind == "u" else 0)
+    short = limit >= 2 * longest  # else flushes would cost more than they save
+    short_sum = stack16 = total16 = None
+    if short:
+        short_sum = np.empty(frames.shape[1:], dtype=np.uint16)
+        stack16 = np.zeros(stack.shape, dtype=np.uint16)
+        total16 = np.zeros(frames.shape[1:], dtype=np.uint16) if subtract_mean else None
+    held = 0  # frames in the partial sums
+
+    def flush() -> None:
+        stack[...] += stack16
+        stack16.fill(0)
+        if total is not None:
+            total[...] += total16
+            total16.fill(0)
+
     shift_counts: dict[int, int] = {}
     for s, a, b in runs:
-        if short_sum is None:
+        if not short:
             run = np.sum(frames[a:b], axis=0, dtype=acc, out=run_sum)
         elif b - a == 1:
             run = frames[a]
@@ -108,15 +124,24 @@ def comoving_stack(
             run = np.add(frames[a], frames[a + 1], out=short_sum, dtype=np.uint16)
             for i in range(a + 2, b):
                 np.add(run, frames[i], out=run, dtype=np.uint16)
+        into, into_total = stack, total
+        if short:
+            if held + b - a > limit:
+                flush()
+                held = 0
+            held += b - a
+            into, into_total = stack16, total16
         shift_counts[s] = shift_counts.get(s, 0) + b - a
-        if total is not None:
-            total += run
+        if into_total is not None:
+            into_total += run
         lo, hi = rows(s)
         if lo >= hi:
             continue
         src = lo - pad + s
-        stack[lo:hi] += run[src : src + hi - lo]
+        into[lo:hi] += run[src : src + hi - lo]
         coverage[lo:hi] += b - a
+    if short:
+        flush()
     if subtract_mean and exact:
         stack *= n
         part = np.empty_like(total)
