@@ -1,0 +1,207 @@
+"""The stack detector's fast kernels against straightforward reference computations.
+
+Each kernel (the noise map's block medians, the band-wise division by it, the co-moving
+stack's uint16 partial sums, the in-place row medians, the NaN-skipping region bounds, the
+point-source checks' medians) is compared with the plain numpy/scipy computation it replaces,
+on a simulated day sequence under stray light and on edge cases: a frame whose size is not a
+multiple of the block, a saturated block, float frames, counts large enough to overflow uint16.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from giirs.detection import sky_map
+from giirs.detection.point_source import flux_consistency, profile_width
+from giirs.fusion import comoving_stack, frame_shifts
+from giirs.robust import row_medians
+from giirs.simulate.schedule import paper_day_sequence
+from giirs.tracks import TRACK_MARGIN_PX, roi_for_tracks
+
+SIGMA = 5.0
+
+
+@pytest.fixture(scope="module")
+def day_frames() -> tuple[np.ndarray, np.ndarray]:
+    """A morning sequence of the simulated day: stray light that grows during the sequence."""
+    seq, _ = paper_day_sequence("2017-04-12", 7, step_minutes=60)
+    return seq.frames, seq.times
+
+
+def reference_noise_blocks(frames: np.ndarray, pixel_sigma: float) -> np.ndarray:
+    """The noise map's blocks block by block in float64: every other frame, every 4th pixel,
+    |frame difference - its pixel's mean| and np.median, over 0.6745 sqrt(2)."""
+    f = frames[::2, ::4, ::4].astype(np.float64)
+    nbx, nby = max(f.shape[1] // 4, 1), max(f.shape[2] // 4, 1)
+    sigma = np.empty((nbx, nby))
+    for bi in range(nbx):
+        for bj in range(nby):
+            d = np.diff(f[:, 4 * bi : 4 * bi + 4, 4 * bj : 4 * bj + 4], axis=0)
+            sigma[bi, bj] = np.median(np.abs(d - d.mean(axis=0))) / (0.6745 * np.sqrt(2.0))
+    return sigma
+
+
+def expand(blocks: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Blocks to pixels, the rows and columns past the last whole block taking the edge's."""
+    rows = np.minimum(np.arange(shape[0]) // 16, blocks.shape[0] - 1)
+    cols = np.minimum(np.arange(shape[1]) // 16, blocks.shape[1] - 1)
+    return blocks[rows][:, cols]
+
+
+def edge_cases(frames: np.ndarray) -> dict[str, np.ndarray]:
+    saturated = frames.copy()
+    saturated[:, 40:80, 100:140] = 4095  # two whole blocks and parts of others never change
+    return {
+        "day": frames,
+        "not a multiple of 16": frames[:, 3:250, 5:301],
+        "saturated block": saturated,
+        "float32": frames.astype(np.float32),
+        "float64, odd size": frames[:, :-9, :-7].astype(np.float64),
+    }
+
+
+@pytest.mark.parametrize("case", ["day", "not a multiple of 16", "saturated block", "float32",
+                                  "float64, odd size"])
+def test_noise_ratio_map_is_the_block_median_of_the_frame_differences(day_frames, case):
+    frames = edge_cases(day_frames[0])[case]
+    sky_map._LAST.clear()
+    sigma = reference_noise_blocks(frames, SIGMA)
+    ratio = np.maximum(sigma / SIGMA, 1.0)
+    # integer counts: exact block medians (float32 rounding of the ratio); float frames: the
+    # float32 differences' rounding
+    rtol = 1e-6 if frames.dtype.kind in "iu" else 1e-5
+    np.testing.assert_allclose(sky_map.noise_ratio_blocks(frames, SIGMA), ratio, rtol=rtol)
+    full = sky_map.noise_ratio_map(frames, SIGMA)
+    assert full.shape == frames.shape[1:] and full.dtype == np.float32
+    np.testing.assert_allclose(full, expand(ratio, frames.shape[1:]), rtol=rtol)
+    lit = sigma[sigma > 0]
+    if case == "saturated block":
+        assert lit.size < sigma.size  # the saturated blocks do not count as sky
+    np.testing.assert_allclose(sky_map.dark_sky_sigma(frames, SIGMA),
+                               np.percentile(lit, sky_map.DARK_PERCENTILE), rtol=rtol)
+    assert (ratio > 1.05).any() and (ratio == 1.0).any()  # stray light here, dark sky there
+
+
+@pytest.mark.parametrize("case", ["day", "not a multiple of 16", "float32"])
+@pytest.mark.parametrize("pad", [0, 7, 40])
+def test_division_by_the_noise_map_equals_dividing_by_its_rows(day_frames, case, pad):
+    frames = edge_cases(day_frames[0])[case]
+    sky_map._LAST.clear()
+    n_x, n_y = frames.shape[1:]
+    image = np.random.default_rng(pad).normal(0, 10, (n_x + 2 * pad, n_y)).astype(np.float32)
+    rows = np.clip(np.arange(image.shape[0]) - pad, 0, n_x - 1)
+    expected = image / sky_map.noise_ratio_map(frames, SIGMA)[rows]
+    out = sky_map.divide_by_noise_ratio(image, frames, SIGMA, pad)
+    assert out is image
+    np.testing.assert_array_equal(out, expected)
+
+
+def reference_stack(frames: np.ndarray, times: np.ndarray, velocity: float, pad: int):
+    """Eq. 1-2 by the definition: every frame less the mean frame, shifted, summed (float64)."""
+    f = frames.astype(np.float64)
+    f -= f.mean(axis=0)
+    n, n_x, n_y = f.shape
+    stack = np.zeros((n_x + 2 * pad, n_y))
+    coverage = np.zeros(n_x + 2 * pad, int)
+    for frame, s in zip(f, frame_shifts(times, velocity, float(np.mean(times))), strict=True):
+        for r in range(n_x + 2 * pad):
+            if 0 <= r - pad + s < n_x:
+                stack[r] += frame[r - pad + s]
+                coverage[r] += 1
+    return stack, coverage
+
+
+@pytest.mark.parametrize("case", ["12-bit uint16", "saturated 12-bit", "full-scale uint16",
+                                  "uint8", "int16", "float32"])
+def test_comoving_stack_equals_the_shifted_sum_of_mean_subtracted_frames(day_frames, case):
+    frames, times = day_frames
+    frames = frames[:, 100:160, 40:90]
+    if case == "saturated 12-bit":  # 16 frames fill uint16: the partial sums are flushed
+        frames = frames.copy()
+        frames[:, 20:23, 10:40] = 4095
+        frames[::3, 30, 5:45] = 4095
+    elif case == "full-scale uint16":  # 2 frames may overflow uint16: the int32 sums only
+        frames = frames.copy()
+        frames[5, 10, 10] = 65000
+    elif case == "uint8":
+        frames = (frames // 16).astype(np.uint8)
+    elif case == "int16":
+        frames = frames.astype(np.int16)
+    elif case == "float32":
+        frames = frames.astype(np.float32)
+    velocity = 0.7  # runs of 1 to 2 frames, shifts of -8 to 8 px
+    for pad in (0, 9):
+        stack, coverage = comoving_stack(frames, times, velocity, float(np.mean(times)),
+                                         pad=pad, subtract_mean=True)
+        ref, ref_coverage = reference_stack(frames, times, velocity, pad)
+        np.testing.assert_array_equal(coverage, ref_coverage)
+        assert stack.dtype == np.float32
+        # integer counts are summed exactly, rounded once to float32 (and its 1 / C), and the
+        # float64 reference leaves ~1e-13 where the exact sum is 0; float frames are summed in
+        # float32 (a few ulp of the sum of C frames)
+        sums = float(np.abs(frames.astype(np.float64)).sum(axis=0).max())
+        atol = 4e-7 * sums if case == "float32" else 1e-9
+        np.testing.assert_allclose(stack, ref, rtol=3e-7, atol=atol)
+
+
+def test_comoving_stack_of_long_runs_without_subtraction(day_frames):
+    """A slow drift (runs of several frames share a shift), no mean subtracted."""
+    frames, times = day_frames
+    frames = frames[:, :50, :30]
+    stack, _ = comoving_stack(frames, times, 0.05, float(np.mean(times)), pad=2)
+    ref = np.zeros(stack.shape)
+    for frame, s in zip(frames.astype(np.float64),
+                        frame_shifts(times, 0.05, float(np.mean(times))), strict=True):
+        for r in range(stack.shape[0]):
+            if 0 <= r - 2 + s < frames.shape[1]:
+                ref[r] += frame[r - 2 + s]
+    np.testing.assert_array_equal(stack, ref.astype(np.float32))
+
+
+@pytest.mark.parametrize("dtype", [np.int32, np.float32, np.float64])
+@pytest.mark.parametrize("m", [175, 176])
+def test_row_medians_in_place_equal_numpy_median(dtype, m):
+    values = np.random.default_rng(m).integers(0, 40, (50, m)).astype(dtype)  # many ties
+    expected = np.median(values, axis=1)
+    work = values.copy()
+    np.testing.assert_array_equal(row_medians(work, overwrite=True), expected)
+    np.testing.assert_array_equal(np.sort(work, axis=1), np.sort(values, axis=1))
+
+
+def test_region_bounds_skip_the_frames_off_the_track():
+    rng = np.random.default_rng(4)
+    x = rng.uniform(-5, 260, (6, 24))
+    y = rng.uniform(0, 330, (6, 24))
+    x[rng.random(x.shape) < 0.4] = np.nan
+    m = TRACK_MARGIN_PX
+    for k, roi in enumerate(roi_for_tracks(x, y, (256, 330))):
+        xs, ys = x[k][np.isfinite(x[k])], y[k]
+        r0 = max(int(np.floor(xs.min())) - m, 0)
+        c0 = max(int(np.floor(ys.min())) - m, 0)
+        assert (roi.r0, roi.r1, roi.c0, roi.c1) == (
+            r0, max(min(int(np.ceil(xs.max())) + m + 1, 256), r0 + 1),
+            c0, max(min(int(np.ceil(ys.max())) + m + 1, 330), c0 + 1))
+
+
+def test_flux_consistency_reports_the_numpy_median_scatter():
+    rng = np.random.default_rng(5)
+    flux = 100.0 + rng.normal(0, 1, 24) * np.linspace(1, 150, 24)  # changing light
+    sigma_f = np.full(24, 5.0)
+    med = float(np.median(flux))
+    scatter = 1.4826 * float(np.median(np.abs(flux - med))) / med
+    reason = flux_consistency(flux, sigma_f)
+    assert f"scatters by {100 * scatter:.0f} % of its median" in reason
+    assert flux_consistency(np.full(24, 50.0) + rng.normal(0, 5, 24), sigma_f) == ""
+
+
+def test_profile_width_takes_the_box_median_as_the_level():
+    """A point source on a constant level of any height is as narrow as without it: the
+    level is the 7 x 7 box's median."""
+    stack = np.zeros((20, 20), np.float32)
+    stack[10, 9:12] = (2.0, 10.0, 2.0)
+    for level in (0.0, 3.0, -40.0):
+        assert profile_width(stack + np.float32(level), 10, 10) == ""
+    wide = stack.copy()
+    wide[9:12, 6:15] += 8.0
+    assert "wide across the drift" in profile_width(wide, 10, 10)
