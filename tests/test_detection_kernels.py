@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from giirs.detection import sky_map
 from giirs.detection.point_source import flux_consistency, profile_width
@@ -205,3 +206,40 @@ def test_profile_width_takes_the_box_median_as_the_level():
     wide = stack.copy()
     wide[9:12, 6:15] += 8.0
     assert "wide across the drift" in profile_width(wide, 10, 10)
+
+
+def reference_guard(frames: np.ndarray, saturation: float) -> np.ndarray | None:
+    """Saturated in any frame, connected, wider across the drift than a star's clipped
+    pixels, grown by a (2 GUARD_PX + 1)^2 square: scipy's label and 2-D maximum filter."""
+    sat = (frames >= saturation).any(axis=0)
+    labels, n = ndimage.label(sat)
+    wide = [k for k in range(1, n + 1)
+            if np.ptp(np.nonzero(labels == k)[1]) + 1 > sky_map.STAR_SATURATED_WIDTH_PX]
+    if not wide:
+        return None
+    structure = np.isin(labels, wide).astype(np.uint8)
+    return ndimage.maximum_filter(structure, 2 * sky_map.GUARD_PX + 1).astype(bool)
+
+
+@pytest.mark.parametrize("case", ["rim", "star only", "rim, ghost and star", "corner ghost"])
+def test_saturation_guard_is_the_grown_extended_structures(day_frames, case):
+    frames = day_frames[0].copy()
+    star = (slice(None), slice(120, 122), slice(50, 52))  # 2 x 2 clipped pixels: a star
+    if case in ("rim", "rim, ghost and star"):
+        frames[10:, :, 326:] = 4095  # the rim of the glow, growing during the sequence
+    if case in ("star only", "rim, ghost and star"):
+        frames[star] = 4095
+    if case == "rim, ghost and star":
+        frames[3:9, 60:70, 150:170] = 4095  # a ghost in a few frames
+    if case == "corner ghost":
+        frames[:4, :5, :9] = 4095
+    expected = reference_guard(frames, 4095.0)
+    got = sky_map._saturation_guard(frames, 4095.0)
+    if case == "star only":
+        assert expected is None and got is None
+    else:
+        assert got is not None and got.dtype == bool
+        np.testing.assert_array_equal(got, expected)
+        assert not got[120, 20]  # the dark sky away from the structures
+        if case == "rim, ghost and star":
+            assert got[52, 142] and not got[51, 142]  # GUARD_PX = 8 from the ghost's corner

@@ -178,21 +178,29 @@ def saturation_guard(frames: np.ndarray, saturation: float) -> np.ndarray | None
 def _saturation_guard(frames: np.ndarray, saturation: float) -> np.ndarray | None:
     if frames.max() < saturation:  # the usual case, a quicker pass than the comparison
         return None
-    sat = (frames >= saturation).any(axis=0)
-    labels, n = ndimage.label(sat)
+    sat = frames.max(axis=0) >= saturation  # ~5 x quicker than (frames >= s).any(axis=0)
+    # The rest on the box of the saturated pixels grown by GUARD_PX: the structures and their
+    # guard lie in it, and a maximum filter there gives the values it gives on the whole frame
+    # (the box's reflected edges only repeat pixels of the window, as the frame's do).
+    rows, cols = np.flatnonzero(sat.any(axis=1)), np.flatnonzero(sat.any(axis=0))
+    box = (slice(max(rows[0] - GUARD_PX, 0), rows[-1] + GUARD_PX + 1),
+           slice(max(cols[0] - GUARD_PX, 0), cols[-1] + GUARD_PX + 1))
+    labels, n = ndimage.label(sat[box])
     extended = np.zeros(n + 1, bool)
     for k, sl in enumerate(ndimage.find_objects(labels), start=1):
         if sl is not None and sl[1].stop - sl[1].start > STAR_SATURATED_WIDTH_PX:
             extended[k] = True
     if not extended.any():
         return None
-    structure = extended[labels].astype(np.uint8)
+    # (all structures extended, the usual case: they are the saturated pixels themselves)
+    structure = (sat[box].view(np.uint8) if extended[1:].all()
+                 else extended[labels].astype(np.uint8))
     # a square of GUARD_PX around every pixel of the structures: two 1-D maximum filters
     size = 2 * GUARD_PX + 1
-    near = ndimage.maximum_filter1d(ndimage.maximum_filter1d(structure, size, axis=0), size,
-                                    axis=1)
-    return near.astype(bool)
-
+    near = np.zeros(sat.shape, bool)
+    near[box] = ndimage.maximum_filter1d(ndimage.maximum_filter1d(structure, size, axis=0),
+                                         size, axis=1)
+    return near
 
 
 #: The target counts as under stray light where the local noise is at least this many times

@@ -33,6 +33,7 @@ MAD_SAMPLE_STEP = 3
 NOISELESS_STACK_SIGMA = 0.8 * 0.85 * 0.375
 #: Smallest stack noise used in the normalisation, counts: a stack of zeros stays zeros.
 MIN_STACK_SIGMA = 1e-6
+_DI, _DJ = (np.indices((3, 3)) - 1).reshape(2, -1)  # offsets of a pixel's 3 x 3 neighbours
 
 
 def binomial_smooth(image: np.ndarray, axis: int) -> np.ndarray:
@@ -118,9 +119,8 @@ def stack_peaks(norm: np.ndarray, along_x: np.ndarray, threshold: float, limit: 
     # Local maxima of along_x over the 3 x 3 neighbourhood (edges replicated), tested on the
     # pixels above the threshold only.
     n_x, n_y = along_x.shape
-    di, dj = np.meshgrid(np.arange(-1, 2), np.arange(-1, 2), indexing="ij")
-    neighbours = along_x[np.clip(xs[:, None] + di.ravel(), 0, n_x - 1),
-                         np.clip(ys[:, None] + dj.ravel(), 0, n_y - 1)]
+    neighbours = along_x[np.minimum(np.maximum(xs[:, None] + _DI, 0), n_x - 1),
+                         np.minimum(np.maximum(ys[:, None] + _DJ, 0), n_y - 1)]
     local_max = along_x[xs, ys] >= neighbours.max(axis=1)
     xs, ys = xs[local_max], ys[local_max]
     order = np.argsort(norm[xs, ys])[::-1]
