@@ -35,6 +35,7 @@ def comoving_stack(
     background: np.ndarray | None = None,
     pad: int = 0,
     subtract_mean: bool = False,
+    peak: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Sum of the frames shifted along x to follow a star drifting at ``velocity``.
 
@@ -61,6 +62,8 @@ def comoving_stack(
         Rows added before and after the detector rows.
     subtract_mean : bool
         Use the mean frame (Eq. 1) as ``background``.
+    peak : float, optional
+        ``frames.max()`` when the caller has it (saves a pass over the cube).
 
     Returns
     -------
@@ -97,8 +100,10 @@ def comoving_stack(
     # 2-3 frame runs), and the shifted runs into uint16 partial sums (~3 x faster than adding
     # uint16 into int32), flushed into the int32 sums every ``limit`` frames. Exact.
     longest = max(b - a for _, a, b in runs)
-    limit = (np.iinfo(np.uint16).max // max(int(frames.max(initial=0)), 1)
-             if exact and frames.dtype.kind == "u" else 0)
+    if exact and frames.dtype.kind == "u":
+        limit = np.iinfo(np.uint16).max // max(int(frames.max() if peak is None else peak), 1)
+    else:
+        limit = 0
     short = limit >= 2 * longest  # else flushes would cost more than they save
     short_sum = stack16 = total16 = None
     if short:

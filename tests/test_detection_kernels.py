@@ -144,6 +144,9 @@ def test_comoving_stack_equals_the_shifted_sum_of_mean_subtracted_frames(day_fra
         sums = float(np.abs(frames.astype(np.float64)).sum(axis=0).max())
         atol = 4e-7 * sums if case == "float32" else 1e-9
         np.testing.assert_allclose(stack, ref, rtol=3e-7, atol=atol)
+        told, _ = comoving_stack(frames, times, velocity, float(np.mean(times)), pad=pad,
+                                 subtract_mean=True, peak=float(frames.max()))
+        np.testing.assert_array_equal(told, stack)  # the maximum handed in, not found
 
 
 def test_comoving_stack_of_long_runs_without_subtraction(day_frames):

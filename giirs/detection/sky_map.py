@@ -164,19 +164,23 @@ def _noise_ratio_map(frames: np.ndarray, pixel_sigma: float) -> tuple[np.ndarray
     return ratio, sigma
 
 
-def saturation_guard(frames: np.ndarray, saturation: float) -> np.ndarray | None:
+def saturation_guard(frames: np.ndarray, saturation: float,
+                     peak: float | None = None) -> np.ndarray | None:
     """Pixels near an extended saturated structure (module docstring), or None if none.
+
+    ``peak`` is ``frames.max()`` when the caller has it (saves a pass over the cube).
 
     Returns
     -------
     ndarray of bool, shape (N_x, N_y), or None (do not modify: kept for the next call)
     """
     return _remembered("guard", frames, saturation,
-                       lambda: _saturation_guard(frames, saturation))
+                       lambda: _saturation_guard(frames, saturation, peak))
 
 
-def _saturation_guard(frames: np.ndarray, saturation: float) -> np.ndarray | None:
-    if frames.max() < saturation:  # the usual case, a quicker pass than the comparison
+def _saturation_guard(frames: np.ndarray, saturation: float,
+                      peak: float | None = None) -> np.ndarray | None:
+    if (frames.max() if peak is None else peak) < saturation:  # the usual case
         return None
     sat = frames.max(axis=0) >= saturation  # ~5 x quicker than (frames >= s).any(axis=0)
     # The rest on the box of the saturated pixels grown by GUARD_PX: the structures and their

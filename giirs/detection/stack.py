@@ -102,15 +102,19 @@ def detect_stack(
     # Under a changing sky a row summed over part of the frames (a track entering or leaving)
     # holds the sky's trend, not zero: there only whole tracks are searched.
     coverage = frames.shape[0] if local_background else config.min_visible_frames
+    # One pass for the frames' maximum, shared by the stack's exact sums of unsigned counts and
+    # the saturation guard.
+    peak = float(frames.max()) if frames.dtype.kind == "u" else None
     stack, norm, along_x = normalised_stack(frames, times, velocity, t_ref,
                                             config.highpass_px if local_background else None,
                                             pad=pad, min_coverage=coverage,
-                                            pixel_sigma=max(sigma_pix, instrument.ROUNDING_SIGMA))
+                                            pixel_sigma=max(sigma_pix, instrument.ROUNDING_SIGMA),
+                                            peak=peak)
     if local_background and config.sky_maps:
         # Under a changing sky: the SNR against the local noise, none next to saturated
         # structures (giirs.detection.sky_map), so that the candidates go to the dark sky.
         divide_by_noise_ratio(norm, frames, max(sigma_pix, instrument.ROUNDING_SIGMA), pad)
-        guard = None if saturation is None else saturation_guard(frames, saturation)
+        guard = None if saturation is None else saturation_guard(frames, saturation, peak)
         if guard is not None:
             norm[guard[np.clip(np.arange(norm.shape[0]) - pad, 0, shape[0] - 1)]] = 0.0
     peaks = stack_peaks(norm, along_x, config.candidate_sigma, config.max_candidates,

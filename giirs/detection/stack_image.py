@@ -55,7 +55,7 @@ def binomial_smooth(image: np.ndarray, axis: int) -> np.ndarray:
 
 def normalised_stack(
     frames: np.ndarray, times: np.ndarray, velocity: float, t_ref: float, highpass: int | None,
-    pad: int = 0, min_coverage: int = 1, pixel_sigma: float = 0.0,
+    pad: int = 0, min_coverage: int = 1, pixel_sigma: float = 0.0, peak: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The co-moving stack, its matched-filter SNR image and its smoothing along x alone.
 
@@ -70,6 +70,8 @@ def normalised_stack(
         Rows to which fewer frames contribute are set to 0 in the SNR image.
     pixel_sigma : float
         Per-pixel noise, counts: the floor of the stack noise (:data:`NOISELESS_STACK_SIGMA`).
+    peak : float, optional
+        ``frames.max()``, if known (:func:`giirs.fusion.comoving_stack`).
 
     Returns
     -------
@@ -81,7 +83,7 @@ def normalised_stack(
         The stack smoothed along x only, counts.
     """
     stack, coverage = comoving_stack(frames, times, velocity, t_ref, subtract_mean=True,
-                                     pad=pad)
+                                     pad=pad, peak=peak)
     if highpass:
         # Only a background that changes in time survives the Eq. 1 subtraction, and smoothly.
         stack -= ndimage.uniform_filter(stack, highpass, mode="nearest")
