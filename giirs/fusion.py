@@ -96,9 +96,10 @@ def comoving_stack(
     total = np.zeros(frames.shape[1:], dtype=acc) if subtract_mean else None
     run_sum = np.empty(frames.shape[1:], dtype=acc)
     # Unsigned counts of up to 16 bits are added in uint16 while the sum cannot overflow
-    # (``limit`` frames): the runs frame by frame (~4 x faster than np.sum's cast to int32 on
-    # 2-3 frame runs), and the shifted runs into uint16 partial sums (~3 x faster than adding
-    # uint16 into int32), flushed into the int32 sums every ``limit`` frames. Exact.
+    # (``limit`` frames): the runs frame by frame (quicker than np.sum's cast to int32 on runs
+    # of 2-3 frames), and the shifted runs into uint16 partial sums (quicker than adding
+    # uint16 into int32), flushed into the int32 sums every ``limit`` frames. Exact
+    # (docs/performance.md).
     longest = max(b - a for _, a, b in runs)
     if exact and frames.dtype.kind == "u":
         limit = np.iinfo(np.uint16).max // max(int(frames.max() if peak is None else peak), 1)

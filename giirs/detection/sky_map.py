@@ -149,8 +149,8 @@ def _noise_ratio_map(frames: np.ndarray, pixel_sigma: float) -> tuple[np.ndarray
     if exact:
         # Integer counts: m times the deviation of each frame difference from its pixel's
         # mean, |m d - sum d| (the sum telescopes to last - first), is an exact integer, and
-        # np.partition on int32 is ~2.6 x faster than on float32. Written straight in block
-        # order: one array, no float32 copy of the samples.
+        # np.partition is quicker on int32 than on float32 (docs/performance.md). Written in block
+        # order straight away: one array, no float32 copy of the samples.
         dev = np.subtract(blocks[:, :, 1:], blocks[:, :, :-1], dtype=np.int32)
         dev *= m
         dev -= np.subtract(blocks[:, :, -1], blocks[:, :, 0], dtype=np.int32)[:, :, None]
@@ -182,7 +182,7 @@ def _saturation_guard(frames: np.ndarray, saturation: float,
                       peak: float | None = None) -> np.ndarray | None:
     if (frames.max() if peak is None else peak) < saturation:  # the usual case
         return None
-    sat = frames.max(axis=0) >= saturation  # ~5 x quicker than (frames >= s).any(axis=0)
+    sat = frames.max(axis=0) >= saturation  # quicker than (frames >= s).any(axis=0)
     # The rest on the box of the saturated pixels grown by GUARD_PX: the structures and their
     # guard lie in it, and a maximum filter there gives the values it gives on the whole frame
     # (the box's reflected edges only repeat pixels of the window, as the frame's do).
