@@ -182,7 +182,10 @@ def _saturation_guard(frames: np.ndarray, saturation: float,
                       peak: float | None = None) -> np.ndarray | None:
     if (frames.max() if peak is None else peak) < saturation:  # the usual case
         return None
-    sat = frames.max(axis=0) >= saturation  # quicker than (frames >= s).any(axis=0)
+    # saturated in any frame (fmax passes NaN samples over), quicker than comparing them all
+    sat = np.fmax.reduce(frames, axis=0) >= saturation
+    if not sat.any():  # (a NaN maximum above)
+        return None
     # The rest on the box of the saturated pixels grown by GUARD_PX: the structures and their
     # guard lie in it, and a maximum filter there gives the values it gives on the whole frame
     # (the box's reflected edges only repeat pixels of the window, as the frame's do).
