@@ -15,6 +15,7 @@ from scipy import ndimage
 
 from giirs.detection import sky_map
 from giirs.detection.point_source import flux_consistency, profile_width
+from giirs.detection.stack_image import normalised_stack, stack_peaks
 from giirs.fusion import comoving_stack, frame_shifts
 from giirs.robust import row_medians
 from giirs.simulate.schedule import paper_day_sequence
@@ -246,3 +247,21 @@ def test_saturation_guard_is_the_grown_extended_structures(day_frames, case):
         assert not got[120, 20]  # the dark sky away from the structures
         if case == "rim, ghost and star":
             assert got[52, 142] and not got[51, 142]  # GUARD_PX = 8 from the ghost's corner
+
+
+def test_stack_peaks_are_the_thresholded_local_maxima(day_frames):
+    """Pixels of the normalised stack above the threshold where the x-smoothed stack is a
+    3 x 3 maximum (scipy's maximum_filter, edges replicated), strongest first, none within
+    min_sep of a stronger one."""
+    frames, times = day_frames
+    stack, norm, along_x = normalised_stack(frames, times, 0.7, float(np.mean(times)), 15,
+                                            pad=9, min_coverage=24, pixel_sigma=SIGMA)
+    threshold = 3.0  # low: many peaks, some close together
+    local_max = along_x >= ndimage.maximum_filter(along_x, 3, mode="nearest")
+    xs, ys = np.nonzero((norm >= threshold) & local_max)
+    expected: list[tuple[int, int]] = []
+    for k in np.argsort(norm[xs, ys], kind="stable")[::-1]:
+        if all(np.hypot(xs[k] - a, ys[k] - b) >= 1.5 for a, b in expected):
+            expected.append((int(xs[k]), int(ys[k])))
+    got = stack_peaks(norm, along_x, threshold, 40, 1.5)
+    assert len(expected) > 40 and got == expected[:40]
