@@ -265,3 +265,18 @@ def test_stack_peaks_are_the_thresholded_local_maxima(day_frames):
             expected.append((int(xs[k]), int(ys[k])))
     got = stack_peaks(norm, along_x, threshold, 40, 1.5)
     assert len(expected) > 40 and got == expected[:40]
+
+
+@pytest.mark.parametrize("shape", [(276, 330), (31, 3), (4, 17)])
+def test_binomial_smoothing_along_rows_is_the_one_along_columns_transposed(shape):
+    """The flattened-rows path and the generic one make the same numbers, and both are scipy's
+    correlation with the binomial kernel (edges reflected) to float32 rounding."""
+    from giirs.detection.stack_image import BINOMIAL, binomial_smooth
+
+    image = np.random.default_rng(shape[0]).normal(0, 30, shape).astype(np.float32)
+    along_rows = binomial_smooth(image, 1)
+    np.testing.assert_array_equal(along_rows, binomial_smooth(image.T.copy(), 0).T)
+    np.testing.assert_array_equal(along_rows, binomial_smooth(image, -1))
+    np.testing.assert_array_equal(binomial_smooth(image[:, ::-1], 1),  # a strided view
+                                  binomial_smooth(image[:, ::-1].copy(), 1))
+    np.testing.assert_allclose(along_rows, ndimage.correlate1d(image, BINOMIAL, 1), atol=1e-4)

@@ -44,12 +44,20 @@ def binomial_smooth(image: np.ndarray, axis: int) -> np.ndarray:
     path).
     """
     result = np.empty_like(image, order="C")  # C order whatever the axis, like the input
-    a, out = np.moveaxis(image, axis, 0), np.moveaxis(result, axis, 0)
+    if axis % image.ndim == image.ndim - 1 and image.flags.c_contiguous:
+        # Along rows: on the flattened image, one long loop instead of one per row (about 3 x
+        # quicker); the values that wrap across a row's end are its edges, set below.
+        a, out = image.reshape(-1), result.reshape(-1)
+        a0, a1, b0, b1 = image[..., 0], image[..., 1], image[..., -1], image[..., -2]
+        r0, r1 = result[..., 0], result[..., -1]
+    else:
+        a, out = np.moveaxis(image, axis, 0), np.moveaxis(result, axis, 0)
+        a0, a1, b0, b1, r0, r1 = a[0], a[1], a[-1], a[-2], out[0], out[-1]
     np.add(a[:-2], a[2:], out=out[1:-1])
     out[1:-1] *= 0.25
     out[1:-1] += 0.5 * a[1:-1]
-    out[0] = 0.75 * a[0] + 0.25 * a[1]
-    out[-1] = 0.75 * a[-1] + 0.25 * a[-2]
+    r0[...] = 0.75 * a0 + 0.25 * a1
+    r1[...] = 0.75 * b0 + 0.25 * b1
     return result
 
 
