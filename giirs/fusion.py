@@ -35,6 +35,7 @@ def comoving_stack(
     background: np.ndarray | None = None,
     pad: int = 0,
     subtract_mean: bool = False,
+    peak: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Sum of the frames shifted along x to follow a star drifting at ``velocity``.
 
@@ -61,6 +62,8 @@ def comoving_stack(
         Rows added before and after the detector rows.
     subtract_mean : bool
         Use the mean frame (Eq. 1) as ``background``.
+    peak : float, optional
+        ``frames.max()`` when the caller has it (saves a pass over the cube).
 
     Returns
     -------
@@ -92,18 +95,59 @@ def comoving_stack(
             for a, b in zip(starts, np.r_[starts[1:], n], strict=True)]
     total = np.zeros(frames.shape[1:], dtype=acc) if subtract_mean else None
     run_sum = np.empty(frames.shape[1:], dtype=acc)
+    # Unsigned counts of up to 16 bits are added in uint16 while the sum cannot overflow
+    # (``limit`` frames): the runs frame by frame (quicker than np.sum's cast to int32 on runs
+    # of 2-3 frames), and the shifted runs into uint16 partial sums (quicker than adding
+    # uint16 into int32), flushed into the int32 sums every ``limit`` frames. Exact
+    # (docs/performance.md).
+    longest = max(b - a for _, a, b in runs)
+    if exact and frames.dtype.kind == "u":
+        limit = np.iinfo(np.uint16).max // max(int(frames.max() if peak is None else peak), 1)
+    else:
+        limit = 0
+    short = limit >= 2 * longest  # else flushes would cost more than they save
+    short_sum = stack16 = total16 = None
+    if short:
+        short_sum = np.empty(frames.shape[1:], dtype=np.uint16)
+        stack16 = np.zeros(stack.shape, dtype=np.uint16)
+        total16 = np.zeros(frames.shape[1:], dtype=np.uint16) if subtract_mean else None
+    held = 0  # frames in the partial sums
+
+    def flush() -> None:
+        stack[...] += stack16
+        stack16.fill(0)
+        if total is not None:
+            total[...] += total16
+            total16.fill(0)
+
     shift_counts: dict[int, int] = {}
     for s, a, b in runs:
-        np.sum(frames[a:b], axis=0, dtype=acc, out=run_sum)
+        if not short:
+            run = np.sum(frames[a:b], axis=0, dtype=acc, out=run_sum)
+        elif b - a == 1:
+            run = frames[a]
+        else:
+            run = np.add(frames[a], frames[a + 1], out=short_sum, dtype=np.uint16)
+            for i in range(a + 2, b):
+                np.add(run, frames[i], out=run, dtype=np.uint16)
+        into, into_total = stack, total
+        if short:
+            if held + b - a > limit:
+                flush()
+                held = 0
+            held += b - a
+            into, into_total = stack16, total16
         shift_counts[s] = shift_counts.get(s, 0) + b - a
-        if total is not None:
-            total += run_sum
+        if into_total is not None:
+            into_total += run
         lo, hi = rows(s)
         if lo >= hi:
             continue
         src = lo - pad + s
-        stack[lo:hi] += run_sum[src : src + hi - lo]
+        into[lo:hi] += run[src : src + hi - lo]
         coverage[lo:hi] += b - a
+    if short:
+        flush()
     if subtract_mean and exact:
         stack *= n
         part = np.empty_like(total)

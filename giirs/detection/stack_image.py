@@ -33,6 +33,7 @@ MAD_SAMPLE_STEP = 3
 NOISELESS_STACK_SIGMA = 0.8 * 0.85 * 0.375
 #: Smallest stack noise used in the normalisation, counts: a stack of zeros stays zeros.
 MIN_STACK_SIGMA = 1e-6
+_DI, _DJ = (np.indices((3, 3)) - 1).reshape(2, -1)  # offsets of a pixel's 3 x 3 neighbours
 
 
 def binomial_smooth(image: np.ndarray, axis: int) -> np.ndarray:
@@ -43,18 +44,26 @@ def binomial_smooth(image: np.ndarray, axis: int) -> np.ndarray:
     path).
     """
     result = np.empty_like(image, order="C")  # C order whatever the axis, like the input
-    a, out = np.moveaxis(image, axis, 0), np.moveaxis(result, axis, 0)
+    if axis % image.ndim == image.ndim - 1 and image.flags.c_contiguous:
+        # Along rows: on the flattened image, one long loop instead of one per row (about 3 x
+        # quicker); the values that wrap across a row's end are its edges, set below.
+        a, out = image.reshape(-1), result.reshape(-1)
+        a0, a1, b0, b1 = image[..., 0], image[..., 1], image[..., -1], image[..., -2]
+        r0, r1 = result[..., 0], result[..., -1]
+    else:
+        a, out = np.moveaxis(image, axis, 0), np.moveaxis(result, axis, 0)
+        a0, a1, b0, b1, r0, r1 = a[0], a[1], a[-1], a[-2], out[0], out[-1]
     np.add(a[:-2], a[2:], out=out[1:-1])
     out[1:-1] *= 0.25
     out[1:-1] += 0.5 * a[1:-1]
-    out[0] = 0.75 * a[0] + 0.25 * a[1]
-    out[-1] = 0.75 * a[-1] + 0.25 * a[-2]
+    r0[...] = 0.75 * a0 + 0.25 * a1
+    r1[...] = 0.75 * b0 + 0.25 * b1
     return result
 
 
 def normalised_stack(
     frames: np.ndarray, times: np.ndarray, velocity: float, t_ref: float, highpass: int | None,
-    pad: int = 0, min_coverage: int = 1, pixel_sigma: float = 0.0,
+    pad: int = 0, min_coverage: int = 1, pixel_sigma: float = 0.0, peak: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The co-moving stack, its matched-filter SNR image and its smoothing along x alone.
 
@@ -69,6 +78,8 @@ def normalised_stack(
         Rows to which fewer frames contribute are set to 0 in the SNR image.
     pixel_sigma : float
         Per-pixel noise, counts: the floor of the stack noise (:data:`NOISELESS_STACK_SIGMA`).
+    peak : float, optional
+        ``frames.max()``, if known (:func:`giirs.fusion.comoving_stack`).
 
     Returns
     -------
@@ -80,7 +91,7 @@ def normalised_stack(
         The stack smoothed along x only, counts.
     """
     stack, coverage = comoving_stack(frames, times, velocity, t_ref, subtract_mean=True,
-                                     pad=pad)
+                                     pad=pad, peak=peak)
     if highpass:
         # Only a background that changes in time survives the Eq. 1 subtraction, and smoothly.
         stack -= ndimage.uniform_filter(stack, highpass, mode="nearest")
@@ -118,9 +129,8 @@ def stack_peaks(norm: np.ndarray, along_x: np.ndarray, threshold: float, limit: 
     # Local maxima of along_x over the 3 x 3 neighbourhood (edges replicated), tested on the
     # pixels above the threshold only.
     n_x, n_y = along_x.shape
-    di, dj = np.meshgrid(np.arange(-1, 2), np.arange(-1, 2), indexing="ij")
-    neighbours = along_x[np.clip(xs[:, None] + di.ravel(), 0, n_x - 1),
-                         np.clip(ys[:, None] + dj.ravel(), 0, n_y - 1)]
+    neighbours = along_x[np.minimum(np.maximum(xs[:, None] + _DI, 0), n_x - 1),
+                         np.minimum(np.maximum(ys[:, None] + _DJ, 0), n_y - 1)]
     local_max = along_x[xs, ys] >= neighbours.max(axis=1)
     xs, ys = xs[local_max], ys[local_max]
     order = np.argsort(norm[xs, ys])[::-1]
