@@ -31,7 +31,7 @@ import numpy as np
 
 from giirs import instrument
 from giirs.detection import DetectionConfig, detect_lines, detect_stack, rejection_counts
-from giirs.detection.sky_map import target_obscured
+from giirs.detection.sky_map import saturated_per_frame, target_obscured
 from giirs.fit import (
     FIT_ROW_MARGIN_PX,
     PsfFitConfig,
@@ -298,10 +298,11 @@ def _run(sequence: Sequence, config: PipelineConfig, recorder: Recorder) -> Sequ
         recorder.log(f"V_x = {velocity:.4f} px/s (Eq. 2), N^s = {n_s} (Eq. 3), l = {length:.2f} px "
                      f"(Eq. 9), pixel noise {sigma:.2f} counts")
     saturated = 0.0
-    if config.saturation is not None and frames.dtype.kind in "iu" and (
-        frames.max() >= config.saturation
-    ):
-        saturated = np.count_nonzero(frames >= config.saturation) / frames.size
+    # one pass for the cube's maximum, shared with the stack detector
+    peak = float(frames.max()) if frames.dtype.kind in "iu" else None
+    if config.saturation is not None and peak is not None and peak >= config.saturation:
+        saturated = float(saturated_per_frame(frames, config.saturation, peak).sum()
+                          / frames.size)
         recorder.log(f"{100 * saturated:.3f} % of pixel samples saturated", level="WARN")
         if saturated >= SATURATED_SKY_FRACTION:
             what = ("every pixel sample" if saturated == 1 else
@@ -335,7 +336,7 @@ def _run(sequence: Sequence, config: PipelineConfig, recorder: Recorder) -> Sequ
     if config.detector == "stack":
         candidates, stack = detect_stack(frames, times, velocity=velocity, n_s=n_s,
                                          noise_sigma=sigma, saturation=config.saturation,
-                                         config=config.detection)
+                                         peak=peak, config=config.detection)
         if rec:
             recorder.stage("stack", stack=stack)
     else:

@@ -280,3 +280,19 @@ def test_binomial_smoothing_along_rows_is_the_one_along_columns_transposed(shape
     np.testing.assert_array_equal(binomial_smooth(image[:, ::-1], 1),  # a strided view
                                   binomial_smooth(image[:, ::-1].copy(), 1))
     np.testing.assert_allclose(along_rows, ndimage.correlate1d(image, BINOMIAL, 1), atol=1e-4)
+
+
+def test_saturated_per_frame_counts_every_saturated_sample():
+    # the two-step count (maximum over time, then the pixels it flags) equals the comparison
+    # of every sample: unsigned and float frames, none saturated, and a peak handed in
+    from giirs.detection.sky_map import saturated_per_frame
+
+    rng = np.random.default_rng(11)
+    frames = rng.integers(0, 4000, (7, 40, 33)).astype(np.uint16)
+    frames[2, 5, 6] = frames[3, 5, 6] = frames[6, 30:34, 3] = 4095
+    for cube in (frames, frames.astype(np.float32)):
+        truth = np.count_nonzero(cube >= 4095, axis=(1, 2))
+        assert np.array_equal(saturated_per_frame(cube, 4095), truth)
+        assert np.array_equal(saturated_per_frame(cube, 4095, float(cube.max())), truth)
+    assert not saturated_per_frame(frames, 5000).any()
+    assert saturated_per_frame(frames[:0], 4095).shape == (0,)

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from giirs import instrument
+from giirs.detection.sky_map import saturated_per_frame
 from giirs.result import track_positions
 from giirs.robust import row_medians
 
@@ -225,16 +226,8 @@ def frame_features(frames: np.ndarray, times: np.ndarray | None = None) -> dict[
     frames = np.asarray(frames)
     c = int(frames.shape[0])
     t = np.full(c, math.nan) if times is None else np.asarray(times, float)
-    # Every saturated pixel counts. Most cubes have none, which one max() tells; otherwise the
-    # pixels that saturate in some frame are found by the cube's maximum over time and only
-    # they are counted frame by frame (a few dozen for a bright star): each step a fraction
-    # of the cost of comparing every sample.
-    area = np.zeros(c, dtype=np.int64)
-    if c and frames.max() >= instrument.SATURATION_COUNTS:
-        ever = np.flatnonzero(frames.max(axis=0).ravel() >= instrument.SATURATION_COUNTS)
-        if ever.size:
-            area = np.count_nonzero(frames.reshape(c, -1)[:, ever]
-                                    >= instrument.SATURATION_COUNTS, axis=1)
+    # every saturated sample counts (giirs.detection.sky_map.saturated_per_frame)
+    area = saturated_per_frame(frames, instrument.SATURATION_COUNTS)
     sample = frames[:, ::BACKGROUND_STEP, ::BACKGROUND_STEP]
     level = row_medians(sample.reshape(c, -1).astype(np.float64)) if c else np.zeros(0)
     return {

@@ -30,7 +30,7 @@ from giirs.robust import row_medians
 
 __all__ = ["NOISE_BLOCK_PX", "GUARD_PX", "STAR_SATURATED_WIDTH_PX", "OBSCURED_NOISE_RATIO",
            "DARK_PERCENTILE", "noise_ratio_map", "noise_ratio_blocks", "divide_by_noise_ratio",
-           "dark_sky_sigma", "saturation_guard", "target_obscured"]
+           "dark_sky_sigma", "saturated_per_frame", "saturation_guard", "target_obscured"]
 
 #: Side of the blocks of the noise map, pixels: the glow changes over tens of pixels.
 NOISE_BLOCK_PX = 16
@@ -162,6 +162,29 @@ def _noise_ratio_map(frames: np.ndarray, pixel_sigma: float) -> tuple[np.ndarray
     sigma = (median / m if exact else median) / (0.6745 * np.sqrt(2.0))
     ratio = np.maximum(sigma / max(pixel_sigma, 1e-6), 1.0).astype(np.float32)
     return ratio, sigma
+
+
+def saturated_per_frame(frames: np.ndarray, saturation: float,
+                        peak: float | None = None) -> np.ndarray:
+    """Number of pixel samples at or above ``saturation`` in each frame.
+
+    Most cubes have none, which ``frames.max()`` (or the ``peak`` the caller has) tells; else
+    the pixels saturated in some frame are found by the maximum over time and only they are
+    compared frame by frame (a few dozen for a bright star): each a fraction of the cost of
+    comparing every sample, with the same counts.
+
+    Returns
+    -------
+    ndarray of int, shape (C,)
+    """
+    n = frames.shape[0]
+    counts = np.zeros(n, dtype=np.int64)
+    if not n or (frames.max() if peak is None else peak) < saturation:
+        return counts
+    ever = np.flatnonzero(np.fmax.reduce(frames, axis=0).ravel() >= saturation)
+    if ever.size:
+        counts = np.count_nonzero(frames.reshape(n, -1)[:, ever] >= saturation, axis=1)
+    return counts
 
 
 def saturation_guard(frames: np.ndarray, saturation: float,

@@ -60,6 +60,7 @@ def detect_stack(
     noise_sigma: float | None = None,
     saturation: float | None = None,
     local_background: bool | None = None,
+    peak: float | None = None,
     config: DetectionConfig = DetectionConfig(),
 ) -> tuple[list[TrackCandidate], np.ndarray]:
     """Detect star tracks with the co-moving matched filter and check each one (our detector).
@@ -81,6 +82,9 @@ def detect_stack(
     local_background : bool, optional
         Take a local background off the per-frame checks; default: when
         :func:`giirs.noise_stats.sky_level_varies`.
+    peak : float, optional
+        ``frames.max()`` of unsigned frames, when the caller has it (one pass over the cube
+        saved).
     config : DetectionConfig
 
     Returns
@@ -104,7 +108,10 @@ def detect_stack(
     coverage = frames.shape[0] if local_background else config.min_visible_frames
     # One pass for the frames' maximum, shared by the stack's exact sums of unsigned counts and
     # the saturation guard.
-    peak = float(frames.max()) if frames.dtype.kind == "u" else None
+    if peak is None and frames.dtype.kind == "u":
+        peak = float(frames.max())
+    elif frames.dtype.kind != "u":
+        peak = None
     stack, norm, along_x = normalised_stack(frames, times, velocity, t_ref,
                                             config.highpass_px if local_background else None,
                                             pad=pad, min_coverage=coverage,
