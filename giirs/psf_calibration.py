@@ -97,17 +97,34 @@ class PsfCalibration:
     halo_weight: float = 0.0
 
     def apply(self, config: Any = None) -> Any:
-        """The pipeline configuration (default ``PipelineConfig()``) with this PSF held in the
-        trajectory fit (``psf_mode="fixed"``, ``sigma_psf`` = sigma_x, ``sigma_y_psf`` =
-        sigma_y)."""
+        """The pipeline configuration (default ``PipelineConfig()``) with this PSF in the
+        trajectory fit.
+
+        A core + halo is held (``psf_mode="fixed"``). A Gaussian's widths (``sigma_psf`` =
+        sigma_x, ``sigma_y_psf`` = sigma_y) are the centre of a prior as wide as their standard
+        error (``psf_mode="estimate"``, ``sigma_prior_px``): one scale of the calibrated
+        shape is fitted with the trajectory (its prior the larger relative error of the two
+        widths) and kept only when the data ask for it (the Wald test,
+        ``PsfFitConfig.width_test_chi2``), so that a star whose own data pin its width
+        far tighter than the calibration did (a bright star with little noise) is not
+        flagged as a misfit for the calibration's own error; every other star holds the
+        calibrated widths as before.
+        """
         from giirs.pipeline import PipelineConfig
 
         config = PipelineConfig() if config is None else config
-        halo = self.model == "core_halo"
-        psf = dataclasses.replace(config.psf, psf_mode="fixed", sigma_psf=self.sigma_x,
-                                  sigma_y_psf=self.sigma_y,
-                                  halo_sigma_px=self.halo_sigma if halo else None,
-                                  halo_weight=self.halo_weight if halo else 0.0)
+        if self.model == "core_halo":
+            psf = dataclasses.replace(config.psf, psf_mode="fixed", sigma_psf=self.sigma_x,
+                                      sigma_y_psf=self.sigma_y, halo_sigma_px=self.halo_sigma,
+                                      halo_weight=self.halo_weight)
+        else:
+            # the one fitted scale's error: the larger relative error of the two widths
+            relative = max(self.sigma_x_err / self.sigma_x, self.sigma_y_err / self.sigma_y)
+            prior = self.sigma_x * relative if math.isfinite(relative) and relative > 0 else None
+            psf = dataclasses.replace(config.psf, psf_mode="estimate" if prior else "fixed",
+                                      sigma_psf=self.sigma_x, sigma_y_psf=self.sigma_y,
+                                      sigma_prior_px=prior, halo_test_chi2=None,
+                                      halo_sigma_px=None, halo_weight=0.0)
         return dataclasses.replace(config, psf=psf)
 
     def to_dict(self) -> dict[str, Any]:
