@@ -7,6 +7,7 @@ it was built from, refuse bad files clearly, and take the calibrated fit's y err
 that of the per-sequence estimate.
 """
 
+import dataclasses
 import json
 
 import numpy as np
@@ -79,6 +80,7 @@ def test_the_calibrated_fit_beats_the_per_sequence_estimate_on_y(sequences, cali
             star = process(seq, config).stars[0]
             err[name].append(star.fit.y0 - y_true)
             if name == "calibrated":
+                # the calibrated widths held: these stars' data do not ask for another scale
                 assert star.extra["psf"]["mode"] == "fixed"
                 assert star.extra["psf"]["sigma_y"] == pytest.approx(calibration.sigma_y)
                 assert star.extra["misfit"]["flagged"] is False
@@ -100,7 +102,10 @@ def test_file_round_trip_and_validation(tmp_path, calibration):
     back = PsfCalibration.load(path)
     assert back.sigma_y == calibration.sigma_y and back.inputs == calibration.inputs
     applied = back.apply()
-    assert applied.psf.psf_mode == "fixed" and applied.psf.sigma_y_psf == back.sigma_y
+    assert applied.psf.psf_mode == "estimate" and applied.psf.sigma_y_psf == back.sigma_y
+    relative = max(back.sigma_x_err / back.sigma_x, back.sigma_y_err / back.sigma_y)
+    assert applied.psf.sigma_prior_px == pytest.approx(back.sigma_x * relative)
+    assert applied.psf.halo_test_chi2 is None
     for change, message in (
         ({"format_version": 99}, "format_version must be 1"),
         ({"model": "airy"}, "model must be one of"),
@@ -170,3 +175,26 @@ def test_a_moffat_is_calibrated_as_core_and_halo_and_its_y_bias_goes():
     assert rms["calibrated"] < 0.4 * rms["estimate"], rms
     doc = cal.to_dict()
     assert doc["model"] == "core_halo" and "halo_weight" in doc["parameters"]
+
+
+def test_a_calibration_error_does_not_flag_a_star_whose_data_pin_its_width():
+    # A bright star with little noise pins its width far tighter than a calibration from
+    # noisy sequences does. A calibration 1.5 of its standard errors off the true width
+    # (0.5 %) must not make that star a misfit: its data move the width within the prior.
+    # Held at the same wrong width the fit is flagged, which shows the test can fail.
+    density = gaussian(SIGMA_X, SIGMA_X)
+    seqs, truth = _sequences(3, sigma_n=0.5, seed=5, density=density)
+    err = SIGMA_X * 0.0033
+    cal = PsfCalibration(SIGMA_X + 1.5 * err, SIGMA_X + 1.5 * err, err, err, 20)
+    held = dataclasses.replace(PipelineConfig().psf, psf_mode="fixed",
+                               sigma_psf=cal.sigma_x, sigma_y_psf=cal.sigma_y)
+    flagged = {"calibrated": [], "held": []}
+    for seq, (_, y_true) in zip(seqs, truth, strict=True):
+        for name, config in (("calibrated", cal.apply()),
+                             ("held", dataclasses.replace(PipelineConfig(), psf=held))):
+            star = process(seq, config).stars[0]
+            flagged[name].append(star.extra["misfit"]["flagged"])
+            if name == "calibrated":
+                assert star.fit.y0 == pytest.approx(y_true, abs=0.003)
+    assert not any(flagged["calibrated"]), flagged
+    assert all(flagged["held"]), flagged
