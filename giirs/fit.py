@@ -15,6 +15,7 @@ tests of its residuals ``giirs.misfit``; the PSF width is estimated with the tra
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import numpy as np
 
@@ -336,13 +337,13 @@ def fit_track_psf(
     if model.n_psf and not model.halo and config.width_test_chi2 is not None:
         # Keep the estimated width only if the data ask for it: the Wald statistic of the
         # width(s) against the configured ones stands for the chi-square they save (docs/psf.md)
-        z2 = width_z2(fit[0], fit[2], model)
+        z2 = width_z2(fit.p, fit.covariance, model)
         if z2 < config.width_test_chi2:
             fixed = dataclasses.replace(config, psf_mode="fixed")
-            held = TrackModel(region, pixels, r0, c0, times - init.t_ref, fixed, noise_sigma)
-            refit = _fit(held, held_start(fit[0], fit[2], model), fit[6], fixed,
+            held = model.variant(fixed)
+            refit = _fit(held, held_start(fit.p, fit.normal, model), fit.use, fixed,
                          refit_outliers=False)
-            fit = refit[:-1] + (fit[-1] + refit[-1],)
+            fit = refit._replace(nfev=fit.nfev + refit.nfev)
             # the Wald statistic is the held width's test already (asymptotically the score's)
             p_width = pval(z2, model.n_psf)
             model = held
@@ -352,10 +353,9 @@ def fit_track_psf(
         halo_config = dataclasses.replace(config, psf_mode="core_halo",
                                           sigma_psf=float(result.psf_sigma[0]),
                                           sigma_y_psf=None)
-        halo_model = TrackModel(region, pixels, r0, c0, times - init.t_ref, halo_config,
-                                noise_sigma)
+        halo_model = model.variant(halo_config)
         try:
-            halo_fit = _fit(halo_model, halo_model.initial(fit[0][:4]), fit[6], halo_config,
+            halo_fit = _fit(halo_model, halo_model.initial(fit.p[:4]), fit.use, halo_config,
                             refit_outliers=False)
             halo = _assemble(halo_model, halo_fit, init.t_ref, n, halo_config, pval)
         except (ValueError, np.linalg.LinAlgError):  # the single width's fit stands
@@ -367,24 +367,22 @@ def fit_track_psf(
                 return dataclasses.replace(halo, nfev=halo.nfev + result.nfev)
     if model.n_psf == 0 and model.held_halo is None and not np.isfinite(p_width):
         free = dataclasses.replace(config, psf_mode="estimate")
-        p_width = pval(width_score(TrackModel(region, pixels, r0, c0, times - init.t_ref, free,
-                                               noise_sigma), fit[1], fit[6],
+        p_width = pval(width_score(model.variant(free), fit.p_eval, fit.use,
                                     config.shot_noise_gain), 1)
     p_combined = min(1.0, 2.0 * float(np.nanmin([result.p_chi2, p_width])))
     return dataclasses.replace(result, p_width=p_width,
                                p_value=p_combined if np.isfinite(p_width) else result.p_chi2)
 
 
-def held_start(p: np.ndarray, jac: np.ndarray, model: TrackModel) -> np.ndarray:
+def held_start(p: np.ndarray, normal: np.ndarray, model: TrackModel) -> np.ndarray:
     """Where the trajectory moves when the fitted width is set back to the configured one.
 
     The minimum of the quadratic approximation of the sum of squares about the free fit's
     solution p with the log width(s) held at the configured values: the trajectory shifts by
     -A^-1 b (log sigma_0 - log sigma), A and b the trajectory's and the width's blocks of
-    J^T J. Started there, the held fit's Gauss-Newton iterations stop after their first
-    Jacobian instead of taking one more step from the free fit's trajectory.
+    J^T J (``normal``). Started there, the held fit's Gauss-Newton iterations stop after their
+    first Jacobian instead of taking one more step from the free fit's trajectory.
     """
-    normal = jac.T @ jac
     d = np.log(model.sigma_fixed[: model.n_psf]) - p[4:]
     try:
         shift = -np.linalg.solve(normal[:4, :4], normal[:4, 4:] @ d)
@@ -393,8 +391,19 @@ def held_start(p: np.ndarray, jac: np.ndarray, model: TrackModel) -> np.ndarray:
     return p[:4] + shift
 
 
-#: (p, p_eval, jac, success, message, chi2_frames, frames_used, nfev) of one fit.
-_Fit = tuple
+class _Fit(NamedTuple):
+    """One fit: solution, last evaluated point, J^T J there and its inverse (None: singular),
+    how the optimiser ended, the frames' reduced chi-square, the frames used, evaluations."""
+
+    p: np.ndarray
+    p_eval: np.ndarray
+    normal: np.ndarray
+    covariance: np.ndarray | None
+    success: bool
+    message: str
+    chi2: np.ndarray
+    use: np.ndarray
+    nfev: int
 
 
 def _fit(model: TrackModel, p: np.ndarray, use: np.ndarray, config: PsfFitConfig,
@@ -404,7 +413,7 @@ def _fit(model: TrackModel, p: np.ndarray, use: np.ndarray, config: PsfFitConfig
     nfev = 0
     for attempt in range(2 if refit_outliers else 1):
         model.select(use)
-        p, p_eval, jac, n_eval, success, message = gauss_newton(model, p, config)
+        p, p_eval, normal, cov, n_eval, success, message = gauss_newton(model, p, config)
         nfev += n_eval
         chi2 = model.frame_chi2(p_eval)
         med = median(chi2[use]) if use.any() else np.inf
@@ -412,13 +421,13 @@ def _fit(model: TrackModel, p: np.ndarray, use: np.ndarray, config: PsfFitConfig
         if attempt or not bad.any() or (use & ~bad).sum() < MIN_FIT_FRAMES:
             break
         use = use & ~bad
-    return p, p_eval, jac, success, message, chi2, use, nfev
+    return _Fit(p, p_eval, normal, cov, success, message, chi2, use, nfev)
 
 
 def _assemble(model: TrackModel, fit: _Fit, t_ref: float, n: int, config: PsfFitConfig,
               pval) -> PsfTrackFit:
-    p, p_eval, jac, success, message, chi2, use, nfev = fit
-    r, _, _, _, u = model.residual_matrix(p_eval)
+    p, p_eval, _, cov, success, message, chi2, use, nfev = fit
+    r, fitted, _, _, u = model.residual_matrix(p_eval)
     n_used = int(use.sum())
     amp = np.full(n, np.nan)
     bkg = np.full(n, np.nan)
@@ -431,14 +440,14 @@ def _assemble(model: TrackModel, fit: _Fit, t_ref: float, n: int, config: PsfFit
     chi2_test = chi2_total
     if config.shot_noise_gain:
         # the star's own photon noise in each pixel: counts A_i P_ip over the gain
-        star = np.clip(u[:n_used, None] * model.residual_matrix(p_eval)[1], 0.0, None)
+        star = np.clip(u[:n_used, None] * fitted, 0.0, None)
         var = model.noise**2 + star / config.shot_noise_gain
         # a residual about its pixel's temporal mean: v_i (1 - 2/n) + mean_k(v_k) / n
         var = var * (1.0 - 2.0 / n_used) + var.mean(axis=0) / n_used
         chi2_test = float(np.sum(r * r * (model.noise**2 / var)))
-    try:
-        cov_all = np.linalg.inv(jac.T @ jac) * scale
-    except np.linalg.LinAlgError:
+    if cov is not None:
+        cov_all = cov * scale
+    else:
         cov_all = np.full((model.n_params, model.n_params), np.nan)
         message = "; ".join(filter(None, [message, "singular Jacobian: no covariance"]))
     widths = model.widths(p)
@@ -459,7 +468,8 @@ def _assemble(model: TrackModel, fit: _Fit, t_ref: float, n: int, config: PsfFit
     if model.halo:
         halo = model.halo_shape(p)
         shape = (np.array(p[4:7], float), cov_all[4:7, 4:7].copy())
+    p_chi2 = pval(chi2_test, dof)
     return PsfTrackFit(x0, vx, y0, vy, t_ref, cov_all[:4, :4], amp, bkg, use, chi2,
                        success, int(nfev), message, model.config.psf_mode, widths, errors,
-                       chi2_test, int(dof), pval(chi2_test, dof), psf_cov,
-                       pval(chi2_test, dof), psf_halo=halo, halo_shape=shape)
+                       chi2_test, int(dof), p_chi2, psf_cov, p_chi2, psf_halo=halo,
+                       halo_shape=shape)

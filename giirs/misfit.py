@@ -86,11 +86,14 @@ def width_score(free: TrackModel, p_held: np.ndarray, frames: np.ndarray,
     return float(width @ r) ** 2 / denominator
 
 
-def width_z2(p: np.ndarray, jac: np.ndarray, model: TrackModel) -> float:
-    """Wald statistic of the fitted log widths against the configured ones (noise-scaled)."""
+def width_z2(p: np.ndarray, covariance: np.ndarray | None, model: TrackModel) -> float:
+    """Wald statistic of the fitted log widths against the configured ones (noise-scaled).
+
+    ``covariance`` is (J^T J)^-1 of the noise-scaled residuals (None: J^T J singular)."""
+    if covariance is None:
+        return float("inf")
+    d = p[4:] - np.log(model.sigma_fixed[: model.n_psf])
     try:
-        cov = np.linalg.inv(jac.T @ jac)[4:, 4:]
-        d = p[4:] - np.log(model.sigma_fixed[: model.n_psf])
-        return float(d @ np.linalg.solve(cov, d))
+        return float(d @ np.linalg.solve(covariance[4:, 4:], d))
     except np.linalg.LinAlgError:
         return float("inf")

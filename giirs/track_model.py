@@ -15,8 +15,11 @@ A Gaussian prior on the width (``PsfFitConfig.sigma_prior_px``) enters as one mo
 
 from __future__ import annotations
 
+import copy
+import math
+
 import numpy as np
-from scipy.linalg.lapack import dposv
+from scipy.linalg.lapack import dposv, dpotrs
 from scipy.optimize import least_squares
 
 from giirs.geometry import pixel_edges
@@ -49,6 +52,7 @@ MAX_LOG_SIGMA_STEP = 0.4
 #: otherwise run to zero or infinity; the profiles need 0 < sigma < inf.
 SIGMA_LIMITS_PX = (0.03, 5.0)
 _LOG_LIMITS = np.log(SIGMA_LIMITS_PX)
+_LOG_LIMITS_F = tuple(float(v) for v in _LOG_LIMITS)
 #: Parameter scales (x0, vx, y0, vy, log widths or the core + halo's log widths and logit fraction)
 PARAM_SCALE = np.array([0.1, 0.05, 0.1, 0.05, 0.1, 0.1, 0.3])
 
@@ -60,15 +64,36 @@ def psf_parameter_count(mode: str) -> int:
     return PSF_MODES.index(mode)
 
 
+class _Factor:
+    """The Gram matrix factorised once per evaluation, solved against the data and then the
+    Jacobian's columns: its Cholesky factor (LAPACK dposv/dpotrs), or, for a Gram matrix made
+    singular by a frame whose model vanishes (spot off the region), the matrix itself for a
+    minimum-norm least-squares solution."""
+
+    __slots__ = ("chol", "gram")
+
+    def __init__(self, gram: np.ndarray) -> None:
+        self.gram = gram
+        self.chol = None
+
+    def first(self, rhs: np.ndarray) -> np.ndarray:
+        # the bare LAPACK call spares np.linalg.solve's checks, which dominate at 48 x 48
+        chol, solution, info = dposv(self.gram, rhs)
+        if info == 0:
+            self.chol = chol
+            return solution
+        return np.linalg.lstsq(self.gram, rhs, rcond=GRAM_RCOND)[0]
+
+    def again(self, rhs: np.ndarray) -> np.ndarray:
+        if self.chol is not None:
+            return dpotrs(self.chol, rhs)[0]
+        return np.linalg.lstsq(self.gram, rhs, rcond=GRAM_RCOND)[0]
+
+
 def solve(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """Solve the normal equations; a frame whose model vanishes (spot off the region) makes
     the Gram matrix singular, and then the minimum-norm least-squares solution is taken."""
-    # Cholesky (LAPACK dposv): the Gram matrix is symmetric positive definite unless singular,
-    # and the bare LAPACK call spares np.linalg.solve's checks, which dominate at 24 x 24.
-    _, solution, info = dposv(gram, rhs)
-    if info == 0:
-        return solution
-    return np.linalg.lstsq(gram, rhs, rcond=GRAM_RCOND)[0]
+    return _Factor(gram).first(rhs)
 
 
 class TrackModel:
@@ -105,7 +130,12 @@ class TrackModel:
         self.raw = raw if self.weight is None else raw * self.weight
         self.bounds_r = pixel_edges(r0, n_r)
         self.bounds_c = pixel_edges(c0, n_c)
-        self.tt_all, self.config, self.noise = tt, config, noise
+        self.tt_all, self.noise = tt, noise
+        self.frames = None
+        self._configure(config)
+
+    def _configure(self, config) -> None:
+        self.config = config
         self.background = bool(config.fit_background)
         self.n_psf = psf_parameter_count(config.psf_mode)
         self.n_params = 4 + self.n_psf
@@ -117,9 +147,19 @@ class TrackModel:
         self.held_halo = (None if self.n_psf or config.halo_sigma_px is None
                           or not config.halo_weight > 0
                           else (float(config.halo_sigma_px), float(config.halo_weight)))
+        # a Gaussian: the model and its derivatives are outer products of 1-D profiles
+        self.separable = not self.halo and self.held_halo is None
         self.prior = (None if prior is None or self.n_psf == 0 or self.halo
                       else 1.0 / float(prior))
         self._cache: tuple | None = None
+
+    def variant(self, config) -> TrackModel:
+        """The same region, noise and frame selection under another configuration (the
+        held-width refit, the core + halo model, the width's score test): the flattened data
+        and their centring are shared, not recomputed."""
+        other = copy.copy(self)
+        other._configure(config)
+        return other
 
     def initial(self, trajectory: np.ndarray) -> np.ndarray:
         """The parameter vector of a trajectory (x0, vx, y0, vy) with the configured widths."""
@@ -139,57 +179,64 @@ class TrackModel:
         """PSF widths (sigma_x, sigma_y) at the parameters p, pixels."""
         if self.n_psf == 0:
             return self.sigma_fixed
-        logs = np.clip(p[4:6], *_LOG_LIMITS)
+        # clipped in log (math.exp of a run-away log width would overflow)
+        lo, hi = _LOG_LIMITS_F
         if self.halo:  # the core's width, circular
-            s = float(np.exp(logs[0]))
+            s = math.exp(min(max(p[4], lo), hi))
             return s, s
         if self.n_psf == 1:  # one scale of the configured shape (circular unless sigma_y_psf)
-            s = float(np.exp(logs[0]))
+            s = math.exp(min(max(p[4], lo), hi))
             return s, s * self.sigma_fixed[1] / self.sigma_fixed[0]
-        return float(np.exp(logs[0])), float(np.exp(logs[1]))
+        return math.exp(min(max(p[4], lo), hi)), math.exp(min(max(p[5], lo), hi))
 
     def select(self, frames: np.ndarray) -> None:
-        self.frames = frames
+        """Fit the frames ``frames`` (bool, shape (C,)): centre the data over them."""
+        if self.frames is not None and np.array_equal(frames, self.frames):
+            self._cache = None
+            return
+        self.frames = np.array(frames, bool)
         self.tt = self.tt_all[frames]
         data = self.raw[frames]
         self.data = data - data.mean(axis=0)
+        n = self.data.shape[0]
+        k = float(self.k_used)
+        # what the Gram matrix and X^T D share between evaluations: the background block
+        # k I + (1 - k) / n (the last 1/n pins sum(b) = 0, a common offset of all b_i being
+        # absorbed by B(p)), the centring I - J/n, and the data's frame sums
+        self._centring = np.eye(n) - 1.0 / n
+        self._bg_block = k * np.eye(n) + (1.0 - k) / n
+        self._data_sums = self.data.sum(axis=1)
         self._cache = None
 
-    def profiles(self, p: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
-        """Model P (n, K) of the selected frames and its derivatives along x, y and the
-        log widths (one per PSF parameter)."""
+    def profiles(self, p: np.ndarray) -> tuple[np.ndarray, tuple]:
+        """Model P (n, K) of the selected frames, and what its derivatives along x, y and the
+        log widths are made of: for a Gaussian the 1-D profiles and their derivatives
+        (outer products, formed only for the Jacobian), else the derivative arrays."""
         x0, vx, y0, vy = p[:4]
         sx, sy = self.widths(p)
         # the track (giirs.result.track_positions) on the times from t_ref, written out: this
         # is the hot loop, and tt is computed once
-        xc = (x0 + vx * self.tt)[:, None]
-        yc = (y0 + vy * self.tt)[:, None]
+        tt = self.tt[:, None]
+        xc = x0 + vx * tt
+        yc = y0 + vy * tt
         smear = vx * self.config.exposure
         shape = (xc.shape[0], -1)
         if self.halo:
             return self._core_halo(xc, yc, smear, shape, sx, *self.halo_shape(p))
         if self.held_halo is not None:
             model, derivs = self._core_halo(xc, yc, smear, shape, sx, *self.held_halo)
-            return model, derivs[:2]
+            return model, tuple(derivs[:2])
         if self.n_psf == 0:
             px, dpx = profile_and_derivative(xc, smear, self.bounds_r, sx)
             py, dpy = profile_and_derivative(yc, 0.0, self.bounds_c, sy)
+            spx = spy = None
         else:
             px, dpx, spx = profile_derivatives(xc, smear, self.bounds_r, sx)
             py, dpy, spy = profile_derivatives(yc, 0.0, self.bounds_c, sy)
         model = (px[:, :, None] * py[:, None, :]).reshape(shape)
-        derivs = [(dpx[:, :, None] * py[:, None, :]).reshape(shape),
-                  (px[:, :, None] * dpy[:, None, :]).reshape(shape)]
-        if self.n_psf:
-            # d/dlog(s) = s d/ds
-            ds_x = (sx * spx[:, :, None] * py[:, None, :]).reshape(shape)
-            ds_y = (sy * px[:, :, None] * spy[:, None, :]).reshape(shape)
-            derivs += [ds_x + ds_y] if self.n_psf == 1 else [ds_x, ds_y]
         if self.weight is not None:
             model *= self.weight
-            for d in derivs:
-                d *= self.weight
-        return model, derivs
+        return model, (px, dpx, spx, py, dpy, spy, sx, sy)
 
     def _core_halo(self, xc, yc, smear, shape, s_core: float, s_halo: float, w: float
                    ) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -216,27 +263,20 @@ class TrackModel:
         return model, derivs
 
     def _gram(self, model: np.ndarray) -> np.ndarray:
+        """G = X^T (I - J/n) X from its blocks: amplitudes diag(P_i.P_i) - P_i.P_j / n,
+        amplitude-background <P_i, 1> (delta_ij - 1/n), background the block of ``select``."""
         n = model.shape[0]
-        sums = model.sum(axis=1)
+        mm = model @ model.T
         if not self.background:
-            gram = model @ model.T
-            gram *= -1.0 / n
-            gram.flat[:: n + 1] += np.einsum("ik,ik->i", model, model)
+            gram = mm * (-1.0 / n)
+            gram.ravel()[:: n + 1] += np.diagonal(mm)
             return gram
-        k = float(self.k_used)
         gram = np.empty((2 * n, 2 * n))
-        gram[:n, :n] = model @ model.T
-        gram[:n, n:] = sums[:, None]  # <P_i, 1>
-        gram[n:, :n] = sums[None, :]
-        gram[n:, n:] = k
-        gram *= -1.0 / n
-        idx = np.arange(n)
-        gram[idx, idx] += np.einsum("ik,ik->i", model, model)
-        gram[idx, idx + n] += sums
-        gram[idx + n, idx] += sums
-        gram[idx + n, idx + n] += k
-        # A common offset of all b_i is absorbed by B(p): pin it with sum(b) = 0.
-        gram[n:, n:] += 1.0 / n
+        np.multiply(mm, -1.0 / n, out=gram[:n, :n])
+        gram.ravel()[: n * (2 * n + 1) : 2 * n + 1] += np.diagonal(mm)
+        np.multiply(model.sum(axis=1)[:, None], self._centring, out=gram[:n, n:])
+        gram[n:, :n] = gram[:n, n:].T
+        gram[n:, n:] = self._bg_block
         return gram
 
     def _xt(self, model: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -257,17 +297,28 @@ class TrackModel:
         return out
 
     def residual_matrix(self, p: np.ndarray) -> tuple:
-        """(r, model, derivatives, gram, u): the noise-scaled residuals (n, K) and what the
-        Jacobian needs, at p (cached: residuals and Jacobian are asked for at one point)."""
+        """(r, model, parts, factor, u): the noise-scaled residuals (n, K) at p and what the
+        Jacobian needs (the model's derivative parts, the factorised Gram matrix and the linear
+        parameters); cached, residuals and Jacobian being asked for at one point."""
         key = p.tobytes()
         if self._cache is not None and self._cache[0] == key:
             return self._cache[1]
-        model, derivs = self.profiles(p)
-        gram = self._gram(model)
-        u = solve(gram, self._xt(model, self.data))
-        r = self.data - self._expand(model, u)
+        model, parts = self.profiles(p)
+        factor = _Factor(self._gram(model))
+        rhs = np.einsum("ik,ik->i", model, self.data)
+        if self.background:
+            rhs = np.concatenate([rhs, self._data_sums])
+        u = factor.first(rhs)
+        n = model.shape[0]
+        # r = D - centred(A_i P_i + b_i): the b_i sum to zero (pinned), so only A_i P_i is
+        # centred; in units of the noise
+        fitted = u[:n, None] * model
+        fitted -= fitted.sum(axis=0) * (1.0 / n)
+        if self.background:
+            fitted += u[n:, None] if self.weight is None else u[n:, None] * self.weight
+        r = self.data - fitted
         r *= 1.0 / self.noise
-        out = (r, model, derivs, gram, u)
+        out = (r, model, parts, factor, u)
         self._cache = (key, out)
         return out
 
@@ -282,21 +333,90 @@ class TrackModel:
             return r
         return np.concatenate([r, self._prior_residual(p)])
 
+    def _model_derivatives(self, p: np.ndarray) -> tuple[np.ndarray, tuple]:
+        """g (n_params, n, K): the derivatives of the model with the linear parameters held,
+        A_i dP_i/dtheta (uncentred), and the evaluation at p they belong to."""
+        ev = self.residual_matrix(p)
+        _, model, parts, _, u = ev
+        n = model.shape[0]
+        amp = u[:n]
+        at = amp * self.tt
+        if not self.separable:
+            g = np.empty((self.n_params,) + model.shape)
+            np.multiply(amp[:, None], parts[0], out=g[0])
+            np.multiply(at[:, None], parts[0], out=g[1])
+            np.multiply(amp[:, None], parts[1], out=g[2])
+            np.multiply(at[:, None], parts[1], out=g[3])
+            for j in range(self.n_psf):
+                np.multiply(amp[:, None], parts[2 + j], out=g[4 + j])
+            return g, ev
+        # the outer products of x and y factors, all at once; d/dlog(s) = s d/ds
+        px, dpx, spx, py, dpy, spy, sx, sy = parts
+        n_terms = 4 + 2 * (self.n_psf > 0)
+        fx = np.empty((n_terms,) + px.shape)
+        fy = np.empty((n_terms,) + py.shape)
+        np.multiply(amp[:, None], dpx, out=fx[0])
+        np.multiply(at[:, None], dpx, out=fx[1])
+        np.multiply(amp[:, None], px, out=fx[2])
+        np.multiply(at[:, None], px, out=fx[3])
+        fy[0] = fy[1] = py
+        fy[2] = fy[3] = dpy
+        if self.n_psf:
+            np.multiply((sx * amp)[:, None], spx, out=fx[4])
+            np.multiply((sy * amp)[:, None], px, out=fx[5])
+            fy[4] = py
+            fy[5] = spy
+        g = (fx[:, :, :, None] * fy[:, :, None, :]).reshape(n_terms, n, -1)
+        if self.n_psf == 1:  # one width scales both axes
+            g[4] += g[5]
+            g = g[:5]
+        if self.weight is not None:
+            g *= self.weight
+        return g, ev
+
+    def normal_equations(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """J^T J and J^T r of Kaufman's Jacobian J (:meth:`jacobian`) at p, without forming J.
+
+        With g the model's derivatives at fixed linear parameters, centred over the frames,
+        and V = X_c^T g, J = -(g - X_c G^-1 V) / noise; the residuals r are orthogonal to the
+        centred design X_c and centred themselves, so J^T r = -g^T r / noise and
+        J^T J = (g^T g - V^T G^-1 V) / noise^2 (the pin of sum(b) adds nothing: X_c e = 0).
+        """
+        g, (r, model, _, factor, _) = self._model_derivatives(p)
+        q, n = g.shape[:2]
+        # centring by the frame sums S: g_c^T h_c = g^T h - S_g^T S_h / n, X_c^T g = X^T g_c
+        flat = g.reshape(q, -1)
+        sums = g.sum(axis=1)
+        sums_n = sums * (1.0 / n)
+        normal = flat @ flat.T
+        normal -= sums @ sums_n.T
+        v_amp = np.einsum("ik,qik->qi", model, g)
+        v_amp -= sums_n @ model.T
+        if self.background:
+            ones = np.ones(sums.shape[1]) if self.weight is None else self.weight
+            v_bg = (g.sum(axis=2) if self.weight is None
+                    else np.einsum("k,qik->qi", self.weight, g))
+            v_bg -= (sums_n @ ones)[:, None]
+            v = np.concatenate([v_amp, v_bg], axis=1)
+        else:
+            v = v_amp
+        normal -= v @ factor.again(v.T)
+        normal *= 1.0 / self.noise**2
+        grad = flat @ r.ravel()
+        grad *= -1.0 / self.noise
+        if self.prior is not None:
+            w = np.asarray(self.sigma_fixed[: self.n_psf]) * self.prior
+            normal[4:, 4:] += np.diag(w * w)
+            grad[4:] += w * self._prior_residual(p)
+        return normal, grad
+
     def jacobian(self, p: np.ndarray) -> np.ndarray:
         """Kaufman's variable-projection Jacobian: the derivative of the centred model with the
         linear parameters held, projected off the span of the centred design."""
-        _, model, derivs, gram, u = self.residual_matrix(p)
+        g, (_, model, _, factor, _) = self._model_derivatives(p)
         n = model.shape[0]
-        amp = u[:n, None]
-        g = np.empty((self.n_params,) + model.shape)
-        np.multiply(amp, derivs[0], out=g[0])
-        np.multiply(self.tt[:, None], g[0], out=g[1])
-        np.multiply(amp, derivs[1], out=g[2])
-        np.multiply(self.tt[:, None], g[2], out=g[3])
-        for j in range(self.n_psf):
-            np.multiply(amp, derivs[2 + j], out=g[4 + j])
         g -= g.sum(axis=1, keepdims=True) * (1.0 / n)
-        w = solve(gram, self._xt(model, g).T).T  # (n_params, n[, 2n])
+        w = factor.again(self._xt(model, g).T).T  # (n_params, n[, 2n])
         g -= self._expand(model, w)
         g *= -1.0 / self.noise
         jac = g.reshape(self.n_params, -1).T
@@ -315,14 +435,17 @@ class TrackModel:
 
 
 def gauss_newton(model: TrackModel, p: np.ndarray, config
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, bool, str]:
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, int, bool,
+                            str]:
     """Minimise the variable-projection residuals over the non-linear parameters.
 
     Plain Gauss-Newton steps (halved while they raise the sum of squares) from a seed that is
     already within a fraction of a pixel take 2-4 evaluations of residuals and Jacobian on the
     simulator's tracks, fewer than ``least_squares(method="lm")`` needs from the same seed.
-    The stopping rule is statistical (``config.step_tolerance``); MINPACK's Levenberg-Marquardt
-    (``least_squares(method="lm")``) takes over when the steps fail, e.g. from a poor seed.
+    The steps solve the normal equations of :meth:`TrackModel.normal_equations`, which never
+    form the Jacobian itself. The stopping rule is statistical (``config.step_tolerance``);
+    MINPACK's Levenberg-Marquardt (``least_squares(method="lm")``) takes over when the steps
+    fail, e.g. from a poor seed.
 
     Returns
     -------
@@ -332,8 +455,10 @@ def gauss_newton(model: TrackModel, p: np.ndarray, config
         The last point where the model was evaluated: p without its final step, which is a
         small fraction of the standard errors. Amplitudes, chi-square and covariance are taken
         there rather than paying one more evaluation.
-    jac : ndarray, shape (M, n_params)
-        Jacobian at ``p_eval``.
+    normal : ndarray, shape (n_params, n_params)
+        J^T J of the noise-scaled residuals at ``p_eval``.
+    covariance : ndarray, shape (n_params, n_params), or None
+        Its inverse, the covariance of the parameters in units of the noise (None: singular).
     nfev : int
         Model evaluations.
     success : bool
@@ -346,16 +471,16 @@ def gauss_newton(model: TrackModel, p: np.ndarray, config
     nfev = 1
     why = "Gauss-Newton: out of evaluations"
     while nfev < config.max_nfev:
-        jac = model.jacobian(p)
+        normal, grad = model.normal_equations(p)
         try:
-            inverse = np.linalg.inv(jac.T @ jac)
+            inverse = np.linalg.inv(normal)
         except np.linalg.LinAlgError:
             why = "Gauss-Newton: singular normal matrix"
             break
-        step = -(inverse @ (jac.T @ r))
+        step = -(inverse @ grad)
         std = np.sqrt(np.abs(np.diag(inverse)))
         if np.all(np.abs(step) <= np.maximum(config.step_tolerance * std, MIN_STEP)):
-            return p + step, p, jac, nfev, True, ""
+            return p + step, p, normal, inverse, nfev, True, ""
         if model.n_psf:
             step[4:] = np.clip(step[4:], -MAX_LOG_SIGMA_STEP, MAX_LOG_SIGMA_STEP)
         for _ in range(MAX_HALVINGS):
@@ -373,5 +498,10 @@ def gauss_newton(model: TrackModel, p: np.ndarray, config
     res = least_squares(model.residuals, p, jac=model.jacobian, method="lm",
                         max_nfev=config.max_nfev, ftol=LM_FTOL, xtol=LM_XTOL,
                         x_scale=PARAM_SCALE[: model.n_params])
-    return (res.x, res.x, res.jac, nfev + int(res.nfev), bool(res.success),
+    normal = res.jac.T @ res.jac
+    try:
+        inverse = np.linalg.inv(normal)
+    except np.linalg.LinAlgError:
+        inverse = None
+    return (res.x, res.x, normal, inverse, nfev + int(res.nfev), bool(res.success),
             f"{why}; Levenberg-Marquardt: {res.message}")
