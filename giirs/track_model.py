@@ -64,20 +64,19 @@ def psf_parameter_count(mode: str) -> int:
     return PSF_MODES.index(mode)
 
 
-class _Factor:
-    """The Gram matrix factorised once per evaluation, solved against the data and then the
-    Jacobian's columns: its Cholesky factor (LAPACK dposv/dpotrs), or, for a Gram matrix made
-    singular by a frame whose model vanishes (spot off the region), the matrix itself for a
-    minimum-norm least-squares solution."""
+class _Projection:
+    """What projecting off the span of the centred design needs at one evaluation: the Gram
+    matrix factorised once (its Cholesky factor, LAPACK dposv/dpotrs; for a Gram matrix made
+    singular by a frame whose model vanishes, the matrix itself for a minimum-norm
+    least-squares solution) and, with background offsets, the model's per-frame sums."""
 
-    __slots__ = ("chol", "gram")
+    __slots__ = ("chol", "gram", "sums")
 
-    def __init__(self, gram: np.ndarray) -> None:
-        self.gram = gram
-        self.chol = None
+    def __init__(self, gram: np.ndarray, sums: np.ndarray | None = None) -> None:
+        self.gram, self.sums, self.chol = gram, sums, None
 
     def first(self, rhs: np.ndarray) -> np.ndarray:
-        # the bare LAPACK call spares np.linalg.solve's checks, which dominate at 48 x 48
+        # the bare LAPACK call spares np.linalg.solve's checks, which dominate at 24 x 24
         chol, solution, info = dposv(self.gram, rhs)
         if info == 0:
             self.chol = chol
@@ -93,7 +92,7 @@ class _Factor:
 def solve(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """Solve the normal equations; a frame whose model vanishes (spot off the region) makes
     the Gram matrix singular, and then the minimum-norm least-squares solution is taken."""
-    return _Factor(gram).first(rhs)
+    return _Projection(gram).first(rhs)
 
 
 class TrackModel:
@@ -103,8 +102,11 @@ class TrackModel:
     the frames in the fit and centres the data over them. The linear parameters
     u = (A_1..A_n[, b_1..b_n]) of the n selected frames solve G u = X^T D with
     G = X^T (I - J/n) X, X the per-frame design (P_i[, 1]) and J/n the temporal mean. The
-    Gram matrix is built from its blocks (diagonal per frame minus the temporal-mean term),
-    never from the (2n x K) design, because this is the hot loop of the pipeline.
+    background offsets are eliminated exactly: the per-frame mean over the pixels (H) commutes
+    with the temporal centring, so fitting b_i is fitting the amplitudes alone to H D with the
+    model H P, and G is the n x n Gram matrix of H P (the b_i follow from the A_i). G is built
+    from its blocks (diagonal per frame minus the temporal-mean term), never from the design,
+    because this is the hot loop of the pipeline.
 
     Parameters
     ----------
@@ -159,6 +161,9 @@ class TrackModel:
         and their centring are shared, not recomputed."""
         other = copy.copy(self)
         other._configure(config)
+        if other.background != self.background and self.frames is not None:
+            other.frames = None
+            other.select(self.frames)
         return other
 
     def initial(self, trajectory: np.ndarray) -> np.ndarray:
@@ -197,15 +202,14 @@ class TrackModel:
         self.frames = np.array(frames, bool)
         self.tt = self.tt_all[frames]
         data = self.raw[frames]
-        self.data = data - data.mean(axis=0)
-        n = self.data.shape[0]
-        k = float(self.k_used)
-        # what the Gram matrix and X^T D share between evaluations: the background block
-        # k I + (1 - k) / n (the last 1/n pins sum(b) = 0, a common offset of all b_i being
-        # absorbed by B(p)), the centring I - J/n, and the data's frame sums
-        self._centring = np.eye(n) - 1.0 / n
-        self._bg_block = k * np.eye(n) + (1.0 - k) / n
-        self._data_sums = self.data.sum(axis=1)
+        data = data - data.mean(axis=0)
+        # the frame sums of the centred data, and with background offsets the data without
+        # them (H D: each frame's mean over the fitted pixels removed)
+        self._data_sums = data.sum(axis=1)
+        if self.background:
+            ones = 1.0 if self.weight is None else self.weight
+            data -= (self._data_sums * (1.0 / max(self.k_used, 1)))[:, None] * ones
+        self.data = data
         self._cache = None
 
     def profiles(self, p: np.ndarray) -> tuple[np.ndarray, tuple]:
@@ -262,63 +266,50 @@ class TrackModel:
                 d *= self.weight
         return model, derivs
 
-    def _gram(self, model: np.ndarray) -> np.ndarray:
-        """G = X^T (I - J/n) X from its blocks: amplitudes diag(P_i.P_i) - P_i.P_j / n,
-        amplitude-background <P_i, 1> (delta_ij - 1/n), background the block of ``select``."""
+    def _gram(self, model: np.ndarray) -> _Projection:
+        """G from its blocks: diag(P_i.P_i) - P_i.P_j / n, and with background offsets that of
+        H P, i.e. minus (diag(s_i^2) - s_i s_j / n) / k, s_i = <P_i, 1> and k pixels."""
         n = model.shape[0]
         mm = model @ model.T
+        gram = mm * (-1.0 / n)
+        diag = gram.ravel()[:: n + 1]
+        diag += np.diagonal(mm)
         if not self.background:
-            gram = mm * (-1.0 / n)
-            gram.ravel()[:: n + 1] += np.diagonal(mm)
-            return gram
-        gram = np.empty((2 * n, 2 * n))
-        np.multiply(mm, -1.0 / n, out=gram[:n, :n])
-        gram.ravel()[: n * (2 * n + 1) : 2 * n + 1] += np.diagonal(mm)
-        np.multiply(model.sum(axis=1)[:, None], self._centring, out=gram[:n, n:])
-        gram[n:, :n] = gram[:n, n:].T
-        gram[n:, n:] = self._bg_block
-        return gram
-
-    def _xt(self, model: np.ndarray, target: np.ndarray) -> np.ndarray:
-        """X^T target for target of shape (..., n, K)."""
-        a = np.einsum("ik,...ik->...i", model, target)
-        if not self.background:
-            return a
-        return np.concatenate([a, target.sum(axis=-1)], axis=-1)
-
-    def _expand(self, model: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Centred X u for u of shape (..., 2n) or (..., n)."""
-        n = model.shape[0]
-        out = u[..., :n, None] * model
-        if self.background:
-            ones = 1.0 if self.weight is None else self.weight
-            out += u[..., n:, None] * ones
-        out -= out.sum(axis=-2, keepdims=True) * (1.0 / n)
-        return out
+            return _Projection(gram)
+        sums = model.sum(axis=1)
+        sums_k = sums * (1.0 / max(self.k_used, 1))
+        gram += np.multiply.outer(sums_k, sums * (1.0 / n))
+        diag -= sums_k * sums
+        return _Projection(gram, sums)
 
     def residual_matrix(self, p: np.ndarray) -> tuple:
-        """(r, model, parts, factor, u): the noise-scaled residuals (n, K) at p and what the
-        Jacobian needs (the model's derivative parts, the factorised Gram matrix and the linear
-        parameters); cached, residuals and Jacobian being asked for at one point."""
+        """(r, model, parts, projection, u): the noise-scaled residuals (n, K) at p and what
+        the Jacobian needs (the model's derivative parts, the factorised Gram matrix and the
+        linear parameters u = (A[, b])); cached, residuals and Jacobian being asked for at one
+        point."""
         key = p.tobytes()
         if self._cache is not None and self._cache[0] == key:
             return self._cache[1]
         model, parts = self.profiles(p)
-        factor = _Factor(self._gram(model))
-        rhs = np.einsum("ik,ik->i", model, self.data)
-        if self.background:
-            rhs = np.concatenate([rhs, self._data_sums])
-        u = factor.first(rhs)
+        proj = self._gram(model)
+        # P_i . H D = H P_i . H D
+        amp = proj.first(np.einsum("ik,ik->i", model, self.data))
         n = model.shape[0]
-        # r = D - centred(A_i P_i + b_i): the b_i sum to zero (pinned), so only A_i P_i is
-        # centred; in units of the noise
-        fitted = u[:n, None] * model
+        # r = H D - centred(A_i H P_i), in units of the noise
+        fitted = amp[:, None] * model
         fitted -= fitted.sum(axis=0) * (1.0 / n)
-        if self.background:
-            fitted += u[n:, None] if self.weight is None else u[n:, None] * self.weight
         r = self.data - fitted
+        u = amp
+        if self.background:
+            # H P_i = P_i - s_i / k: the centred A_i s_i / k come back as a level per frame,
+            # and the offsets b_i = (sum(D_i) - centred(A_i s_i)) / k (they sum to zero)
+            level = amp * proj.sums
+            level -= level.mean()
+            level *= 1.0 / max(self.k_used, 1)
+            r += level[:, None] if self.weight is None else level[:, None] * self.weight
+            u = np.concatenate([amp, self._data_sums * (1.0 / max(self.k_used, 1)) - level])
         r *= 1.0 / self.noise
-        out = (r, model, parts, factor, u)
+        out = (r, model, parts, proj, u)
         self._cache = (key, out)
         return out
 
@@ -377,30 +368,29 @@ class TrackModel:
     def normal_equations(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """J^T J and J^T r of Kaufman's Jacobian J (:meth:`jacobian`) at p, without forming J.
 
-        With g the model's derivatives at fixed linear parameters, centred over the frames,
-        and V = X_c^T g, J = -(g - X_c G^-1 V) / noise; the residuals r are orthogonal to the
-        centred design X_c and centred themselves, so J^T r = -g^T r / noise and
-        J^T J = (g^T g - V^T G^-1 V) / noise^2 (the pin of sum(b) adds nothing: X_c e = 0).
+        With g the model's derivatives at fixed amplitudes, centred over the frames (and with
+        background offsets, their per-frame pixel means removed: H g), and V = (H P)^T g,
+        J = -(g - X G^-1 V) / noise; the residuals r are orthogonal to the design's span and
+        centred themselves, so J^T r = -g^T r / noise and J^T J = (g^T g - V^T G^-1 V) /
+        noise^2. The centring and H enter through sums: g_c^T h_c = g^T h - S_g^T S_h / n with
+        S the frame sums, and (H g).(H h) = g.h - (1.g)(1.h) / k per frame.
         """
-        g, (r, model, _, factor, _) = self._model_derivatives(p)
+        g, (r, model, _, proj, _) = self._model_derivatives(p)
         q, n = g.shape[:2]
-        # centring by the frame sums S: g_c^T h_c = g^T h - S_g^T S_h / n, X_c^T g = X^T g_c
         flat = g.reshape(q, -1)
         sums = g.sum(axis=1)
         sums_n = sums * (1.0 / n)
         normal = flat @ flat.T
         normal -= sums @ sums_n.T
-        v_amp = np.einsum("ik,qik->qi", model, g)
-        v_amp -= sums_n @ model.T
+        v = np.einsum("ik,qik->qi", model, g)
+        v -= sums_n @ model.T
         if self.background:
-            ones = np.ones(sums.shape[1]) if self.weight is None else self.weight
-            v_bg = (g.sum(axis=2) if self.weight is None
-                    else np.einsum("k,qik->qi", self.weight, g))
-            v_bg -= (sums_n @ ones)[:, None]
-            v = np.concatenate([v_amp, v_bg], axis=1)
-        else:
-            v = v_amp
-        normal -= v @ factor.again(v.T)
+            k = max(self.k_used, 1)
+            levels = g.sum(axis=2)  # 1.g_i (g is zero on left-out pixels)
+            levels -= levels.mean(axis=1, keepdims=True)
+            normal -= levels @ levels.T * (1.0 / k)
+            v -= levels * (proj.sums * (1.0 / k))
+        normal -= v @ proj.again(v.T)
         normal *= 1.0 / self.noise**2
         grad = flat @ r.ravel()
         grad *= -1.0 / self.noise
@@ -413,11 +403,18 @@ class TrackModel:
     def jacobian(self, p: np.ndarray) -> np.ndarray:
         """Kaufman's variable-projection Jacobian: the derivative of the centred model with the
         linear parameters held, projected off the span of the centred design."""
-        g, (_, model, _, factor, _) = self._model_derivatives(p)
+        g, (_, model, _, proj, _) = self._model_derivatives(p)
         n = model.shape[0]
+        if self.background:  # H g and H P
+            ones = np.ones(model.shape[1]) if self.weight is None else self.weight
+            k = max(self.k_used, 1)
+            g -= (g.sum(axis=2) * (1.0 / k))[:, :, None] * ones
+            model = model - (proj.sums * (1.0 / k))[:, None] * ones
         g -= g.sum(axis=1, keepdims=True) * (1.0 / n)
-        w = factor.again(self._xt(model, g).T).T  # (n_params, n[, 2n])
-        g -= self._expand(model, w)
+        w = proj.again(np.einsum("ik,qik->qi", model, g).T).T  # (n_params, n)
+        fitted = w[:, :, None] * model
+        fitted -= fitted.sum(axis=1, keepdims=True) * (1.0 / n)
+        g -= fitted
         g *= -1.0 / self.noise
         jac = g.reshape(self.n_params, -1).T
         if self.prior is None:
