@@ -22,7 +22,7 @@ import numpy as np
 from giirs import instrument
 from giirs.geometry import pixel_index
 from giirs.line_fit import MIN_LINE_FRAMES, LineFit, fit_track_lsf
-from giirs.misfit import MISFIT_P_VALUE, noise_test, width_score, width_z2
+from giirs.misfit import MISFIT_P_VALUE, noise_test, solve_width_block, width_score, width_z2
 from giirs.noise_stats import region_level_varies
 from giirs.result import TrajectoryFit
 from giirs.robust import median
@@ -325,11 +325,13 @@ def fit_track_psf(
         pixels &= ~(region >= saturation).any(axis=0)
     region = region.astype(float)
     noise_sigma = max(float(noise_sigma), MIN_NOISE_SIGMA)
+    settled = {}
     if config.exposure is None:
-        config = dataclasses.replace(config, exposure=1.0 / instrument.FRAME_RATE_HZ)
+        settled["exposure"] = 1.0 / instrument.FRAME_RATE_HZ
     if config.fit_background == "auto":
-        config = dataclasses.replace(
-            config, fit_background=region_level_varies(region, pixels, use, noise_sigma))
+        settled["fit_background"] = region_level_varies(region, pixels, use, noise_sigma)
+    if settled:
+        config = dataclasses.replace(config, **settled)
     pval = noise_test(cube, origin, (r0, r1, c0, c1), use, noise_sigma)
     model = TrackModel(region, pixels, r0, c0, times - init.t_ref, config, noise_sigma)
     fit = _fit(model, model.initial([init.x0, init.vx, init.y0, init.vy]), use, config)
@@ -341,13 +343,18 @@ def fit_track_psf(
         if z2 < config.width_test_chi2:
             fixed = dataclasses.replace(config, psf_mode="fixed")
             held = model.variant(fixed)
-            refit = _fit(held, held_start(fit.p, fit.normal, model), fit.use, fixed,
+            refit = _fit(held, held_start(fit.p, fit.covariance, model), fit.use, fixed,
                          refit_outliers=False)
             fit = refit._replace(nfev=fit.nfev + refit.nfev)
             # the Wald statistic is the held width's test already (asymptotically the score's)
             p_width = pval(z2, model.n_psf)
             model = held
-    result = _assemble(model, fit, init.t_ref, n, config, pval)
+    if model.n_psf == 0 and model.held_halo is None and not np.isfinite(p_width):
+        # a width held as configured (psf_mode "fixed"): its score test
+        free = dataclasses.replace(config, psf_mode="estimate")
+        p_width = pval(width_score(model.variant(free), fit.p_eval, fit.use,
+                                    config.shot_noise_gain), 1)
+    result = _assemble(model, fit, init.t_ref, n, config, pval, p_width)
     if (config.psf_mode == "estimate" and config.halo_test_chi2 is not None
             and result.p_chi2 < MISFIT_P_VALUE):
         halo_config = dataclasses.replace(config, psf_mode="core_halo",
@@ -365,30 +372,24 @@ def fit_track_psf(
             if (halo.success and result.chi2 - halo.chi2 > config.halo_test_chi2
                     and 0.0 < shape[1] < 1.0 and shape[0] > halo.psf_sigma[0]):
                 return dataclasses.replace(halo, nfev=halo.nfev + result.nfev)
-    if model.n_psf == 0 and model.held_halo is None and not np.isfinite(p_width):
-        free = dataclasses.replace(config, psf_mode="estimate")
-        p_width = pval(width_score(model.variant(free), fit.p_eval, fit.use,
-                                    config.shot_noise_gain), 1)
-    p_combined = min(1.0, 2.0 * float(np.nanmin([result.p_chi2, p_width])))
-    return dataclasses.replace(result, p_width=p_width,
-                               p_value=p_combined if np.isfinite(p_width) else result.p_chi2)
+    return result
 
 
-def held_start(p: np.ndarray, normal: np.ndarray, model: TrackModel) -> np.ndarray:
+def held_start(p: np.ndarray, covariance: np.ndarray, model: TrackModel) -> np.ndarray:
     """Where the trajectory moves when the fitted width is set back to the configured one.
 
     The minimum of the quadratic approximation of the sum of squares about the free fit's
     solution p with the log width(s) held at the configured values: the trajectory shifts by
     -A^-1 b (log sigma_0 - log sigma), A and b the trajectory's and the width's blocks of
-    J^T J (``normal``). Started there, the held fit's Gauss-Newton iterations stop after their
+    J^T J; with C = (J^T J)^-1 (``covariance``), A^-1 b = -C_tw C_ww^-1 (the inverse of a
+    block matrix). Started there, the held fit's Gauss-Newton iterations stop after their
     first Jacobian instead of taking one more step from the free fit's trajectory.
     """
     d = np.log(model.sigma_fixed[: model.n_psf]) - p[4:]
     try:
-        shift = -np.linalg.solve(normal[:4, :4], normal[:4, 4:] @ d)
+        return p[:4] + covariance[:4, 4:] @ solve_width_block(covariance, d)
     except np.linalg.LinAlgError:
         return p[:4].copy()
-    return p[:4] + shift
 
 
 class _Fit(NamedTuple):
@@ -416,6 +417,8 @@ def _fit(model: TrackModel, p: np.ndarray, use: np.ndarray, config: PsfFitConfig
         p, p_eval, normal, cov, n_eval, success, message = gauss_newton(model, p, config)
         nfev += n_eval
         chi2 = model.frame_chi2(p_eval)
+        if not refit_outliers:
+            break
         med = median(chi2[use]) if use.any() else np.inf
         bad = use & (chi2 > config.outlier_chi2) & (chi2 > OUTLIER_OVER_MEDIAN * med)
         if attempt or not bad.any() or (use & ~bad).sum() < MIN_FIT_FRAMES:
@@ -425,7 +428,7 @@ def _fit(model: TrackModel, p: np.ndarray, use: np.ndarray, config: PsfFitConfig
 
 
 def _assemble(model: TrackModel, fit: _Fit, t_ref: float, n: int, config: PsfFitConfig,
-              pval) -> PsfTrackFit:
+              pval, p_width: float = float("nan")) -> PsfTrackFit:
     p, p_eval, _, cov, success, message, chi2, use, nfev = fit
     r, fitted, _, _, u = model.residual_matrix(p_eval)
     n_used = int(use.sum())
@@ -469,7 +472,11 @@ def _assemble(model: TrackModel, fit: _Fit, t_ref: float, n: int, config: PsfFit
         halo = model.halo_shape(p)
         shape = (np.array(p[4:7], float), cov_all[4:7, 4:7].copy())
     p_chi2 = pval(chi2_test, dof)
+    # the Bonferroni combination with the width's test (MISFIT_P_VALUE)
+    p_value = p_chi2
+    if np.isfinite(p_width):  # (a NaN p_chi2 leaves the width's)
+        p_value = min(1.0, 2.0 * (p_chi2 if p_chi2 <= p_width else p_width))
     return PsfTrackFit(x0, vx, y0, vy, t_ref, cov_all[:4, :4], amp, bkg, use, chi2,
                        success, int(nfev), message, model.config.psf_mode, widths, errors,
-                       chi2_test, int(dof), p_chi2, psf_cov, p_chi2, psf_halo=halo,
+                       chi2_test, int(dof), p_value, psf_cov, p_chi2, p_width, psf_halo=halo,
                        halo_shape=shape)

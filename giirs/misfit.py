@@ -19,7 +19,7 @@ from giirs.noise_stats import difference_noise
 from giirs.track_model import TrackModel
 
 __all__ = ["MISFIT_P_VALUE", "LOCAL_NOISE_MARGIN_PX", "MIN_LOCAL_NOISE_VALUES", "noise_test",
-           "width_score", "width_z2"]
+           "solve_width_block", "width_score", "width_z2"]
 
 #: A fit is flagged as a misfit of its PSF model when its p-value is below this: one false alarm
 #: in a thousand fits with the right model and the noise right (docs/psf.md). The p-value is the
@@ -86,6 +86,16 @@ def width_score(free: TrackModel, p_held: np.ndarray, frames: np.ndarray,
     return float(width @ r) ** 2 / denominator
 
 
+def solve_width_block(covariance: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """C_ww^-1 d for the widths' block C_ww = covariance[4:, 4:] (a division for one width)."""
+    if d.shape[0] == 1:
+        c = covariance[4, 4]
+        if not c != 0:
+            raise np.linalg.LinAlgError("zero variance of the width")
+        return d / c
+    return np.linalg.solve(covariance[4:, 4:], d)
+
+
 def width_z2(p: np.ndarray, covariance: np.ndarray | None, model: TrackModel) -> float:
     """Wald statistic of the fitted log widths against the configured ones (noise-scaled).
 
@@ -94,6 +104,6 @@ def width_z2(p: np.ndarray, covariance: np.ndarray | None, model: TrackModel) ->
         return float("inf")
     d = p[4:] - np.log(model.sigma_fixed[: model.n_psf])
     try:
-        return float(d @ np.linalg.solve(covariance[4:, 4:], d))
+        return float(d @ solve_width_block(covariance, d))
     except np.linalg.LinAlgError:
         return float("inf")
