@@ -28,6 +28,7 @@ __all__ = [
     "smeared_pixel_fractions",
     "profile_and_derivative",
     "profile_derivatives",
+    "track_profiles",
     "spot_profiles",
     "render_spot",
 ]
@@ -171,6 +172,76 @@ def profile_derivatives(
     return ((sigma / smear) * (h[..., 1:] - h[..., :-1]),
             (k[..., :-1] - k[..., 1:]) / smear,
             (q[..., 1:] - q[..., :-1]) / smear)
+
+
+def track_profiles(
+    xc: np.ndarray, smear: float, bounds_x: np.ndarray, sigma_x: float,
+    yc: np.ndarray, bounds_y: np.ndarray, sigma_y: float, widths: bool = True,
+) -> tuple[np.ndarray, ...]:
+    """The x profiles of spots smeared along x and their still y profiles, with derivatives.
+
+    What :func:`profile_derivatives` (or, with ``widths`` False, :func:`profile_and_derivative`)
+    gives for x (``smear``) and for y (no smear), in one evaluation of Phi and phi over the x
+    boundaries from both ends of the motion and the y boundaries: the hot loop of the
+    trajectory PSF fit, whose arrays are so small that the number of numpy calls is its cost.
+
+    Parameters
+    ----------
+    xc, yc : ndarray, shape (n, 1)
+        Spot centres at mid-exposure, pixels.
+    smear : float
+        Distance moved along x during the exposure, pixels.
+    bounds_x, bounds_y : ndarray, shape (k + 1,)
+        Pixel boundaries, increasing by 1.
+    sigma_x, sigma_y : float
+        PSF standard deviations, pixels.
+    widths : bool
+        Also the derivatives along the widths.
+
+    Returns
+    -------
+    px, dpx, spx, py, dpy, spy : ndarray, shapes (n, k_x) and (n, k_y)
+        Fractions and their derivatives along the centre and the width (``spx`` and ``spy``
+        None without ``widths``).
+    """
+    length = abs(smear)
+    if length <= STILL_PX:
+        if widths:
+            return (*profile_derivatives(xc, 0.0, bounds_x, sigma_x),
+                    *profile_derivatives(yc, 0.0, bounds_y, sigma_y))
+        return (*profile_and_derivative(xc, 0.0, bounds_x, sigma_x), None,
+                *profile_and_derivative(yc, 0.0, bounds_y, sigma_y), None)
+    mx = bounds_x.shape[-1]
+    z = np.empty((xc.shape[0], 2 * mx + bounds_y.shape[-1]))
+    za, zb, zy = z[:, :mx], z[:, mx : 2 * mx], z[:, 2 * mx :]
+    # z at the start (za) and the end (zb) of the motion, and along y
+    np.subtract(bounds_x, xc - 0.5 * length, out=za)
+    za /= sigma_x
+    np.subtract(za, length / sigma_x, out=zb)
+    np.subtract(bounds_y, yc, out=zy)
+    zy /= sigma_y
+    cdf = ndtr(z)
+    pdf = z * z
+    pdf *= -0.5
+    np.exp(pdf, out=pdf)
+    pdf *= _INV_SQRT_2PI
+    # x: G((b - a)/s) - G((b - stop)/s) at each boundary (profile_and_derivative)
+    zc = z[:, : 2 * mx] * cdf[:, : 2 * mx]
+    h = zc[:, :mx] - zc[:, mx:]
+    q = pdf[:, :mx] - pdf[:, mx : 2 * mx]
+    h += q
+    k = cdf[:, :mx] - cdf[:, mx : 2 * mx]
+    px = (sigma_x / length) * (h[:, 1:] - h[:, :-1])
+    dpx = (k[:, :-1] - k[:, 1:]) / length
+    cy, fy = cdf[:, 2 * mx :], pdf[:, 2 * mx :]
+    py = cy[:, 1:] - cy[:, :-1]
+    dpy = (fy[:, :-1] - fy[:, 1:]) / sigma_y
+    if not widths:
+        return px, dpx, None, py, dpy, None
+    spx = (q[:, 1:] - q[:, :-1]) / length
+    zf = zy * fy
+    spy = (zf[:, :-1] - zf[:, 1:]) / sigma_y
+    return px, dpx, spx, py, dpy, spy
 
 
 def spot_profiles(

@@ -23,7 +23,7 @@ from scipy.linalg.lapack import dposv, dpotrs
 from scipy.optimize import least_squares
 
 from giirs.geometry import pixel_edges
-from giirs.psf import profile_and_derivative, profile_derivatives
+from giirs.psf import profile_derivatives, track_profiles
 
 __all__ = ["TrackModel", "gauss_newton", "psf_parameter_count", "PSF_MODES", "PARAM_SCALE"]
 
@@ -230,13 +230,8 @@ class TrackModel:
         if self.held_halo is not None:
             model, derivs = self._core_halo(xc, yc, smear, shape, sx, *self.held_halo)
             return model, tuple(derivs[:2])
-        if self.n_psf == 0:
-            px, dpx = profile_and_derivative(xc, smear, self.bounds_r, sx)
-            py, dpy = profile_and_derivative(yc, 0.0, self.bounds_c, sy)
-            spx = spy = None
-        else:
-            px, dpx, spx = profile_derivatives(xc, smear, self.bounds_r, sx)
-            py, dpy, spy = profile_derivatives(yc, 0.0, self.bounds_c, sy)
+        px, dpx, spx, py, dpy, spy = track_profiles(xc, smear, self.bounds_r, sx, yc,
+                                                    self.bounds_c, sy, widths=self.n_psf > 0)
         model = (px[:, :, None] * py[:, None, :]).reshape(shape)
         if self.weight is not None:
             model *= self.weight
@@ -324,25 +319,16 @@ class TrackModel:
             return r
         return np.concatenate([r, self._prior_residual(p)])
 
-    def _model_derivatives(self, p: np.ndarray) -> tuple[np.ndarray, tuple]:
-        """g (n_params, n, K): the derivatives of the model with the linear parameters held,
-        A_i dP_i/dtheta (uncentred), and the evaluation at p they belong to."""
+    def _factors(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple]:
+        """The x and y factors (terms, n, h) and (terms, n, w) of a Gaussian's derivatives
+        with the amplitudes held, A_i dP_i/dtheta = sum of outer products fx_ti (x) fy_ti over
+        the terms t of theta (x0, vx, y0, vy[, the log widths' x and y parts]; d/dlog(s) =
+        s d/ds), and the evaluation at p they belong to."""
         ev = self.residual_matrix(p)
         _, model, parts, _, u = ev
-        n = model.shape[0]
-        amp = u[:n]
-        at = amp * self.tt
-        if not self.separable:
-            g = np.empty((self.n_params,) + model.shape)
-            np.multiply(amp[:, None], parts[0], out=g[0])
-            np.multiply(at[:, None], parts[0], out=g[1])
-            np.multiply(amp[:, None], parts[1], out=g[2])
-            np.multiply(at[:, None], parts[1], out=g[3])
-            for j in range(self.n_psf):
-                np.multiply(amp[:, None], parts[2 + j], out=g[4 + j])
-            return g, ev
-        # the outer products of x and y factors, all at once; d/dlog(s) = s d/ds
         px, dpx, spx, py, dpy, spy, sx, sy = parts
+        amp = u[: model.shape[0]]
+        at = amp * self.tt
         n_terms = 4 + 2 * (self.n_psf > 0)
         fx = np.empty((n_terms,) + px.shape)
         fy = np.empty((n_terms,) + py.shape)
@@ -357,13 +343,70 @@ class TrackModel:
             np.multiply((sy * amp)[:, None], px, out=fx[5])
             fy[4] = py
             fy[5] = spy
-        g = (fx[:, :, :, None] * fy[:, :, None, :]).reshape(n_terms, n, -1)
-        if self.n_psf == 1:  # one width scales both axes
-            g[4] += g[5]
-            g = g[:5]
-        if self.weight is not None:
-            g *= self.weight
+        return fx, fy, ev
+
+    def _model_derivatives(self, p: np.ndarray) -> tuple[np.ndarray, tuple]:
+        """g (n_params, n, K): the derivatives of the model with the linear parameters held,
+        A_i dP_i/dtheta (uncentred), and the evaluation at p they belong to."""
+        if self.separable:
+            fx, fy, ev = self._factors(p)
+            n_terms, n = fx.shape[:2]
+            g = (fx[:, :, :, None] * fy[:, :, None, :]).reshape(n_terms, n, -1)
+            if self.n_psf == 1:  # one width scales both axes
+                g[4] += g[5]
+                g = g[:5]
+            if self.weight is not None:
+                g *= self.weight
+            return g, ev
+        ev = self.residual_matrix(p)
+        _, model, parts, _, u = ev
+        amp = u[: model.shape[0]]
+        at = amp * self.tt
+        g = np.empty((self.n_params,) + model.shape)
+        np.multiply(amp[:, None], parts[0], out=g[0])
+        np.multiply(at[:, None], parts[0], out=g[1])
+        np.multiply(amp[:, None], parts[1], out=g[2])
+        np.multiply(at[:, None], parts[1], out=g[3])
+        for j in range(self.n_psf):
+            np.multiply(amp[:, None], parts[2 + j], out=g[4 + j])
         return g, ev
+
+    def _products(self, p: np.ndarray) -> tuple:
+        """(g_c^T g_c, V, g^T r) of the derivatives g at p, with H applied for background
+        offsets (:meth:`normal_equations`), and the evaluation. For a Gaussian on all pixels
+        they come from the 1-D factors, per frame (a.b)(c.d) for the products of outer
+        products a (x) c and b (x) d, never forming g; their rows are then the terms of
+        :meth:`_factors`."""
+        if not (self.separable and self.weight is None):
+            g, ev = self._model_derivatives(p)
+            r, model = ev[0], ev[1]
+            q, n = g.shape[:2]
+            flat = g.reshape(q, -1)
+            sums = g.sum(axis=1)
+            normal = flat @ flat.T
+            grad = flat @ r.ravel()
+            v = np.einsum("ik,qik->qi", model, g)
+            levels = g.sum(axis=2) if self.background else None  # 1.g_i (0 off the pixels)
+        else:
+            fx, fy, ev = self._factors(p)
+            r, model, parts = ev[0], ev[1], ev[2]
+            q, n, n_r = fx.shape
+            fxt, fyt = fx.transpose(1, 0, 2), fy.transpose(1, 0, 2)
+            normal = ((fxt @ fxt.transpose(0, 2, 1)) * (fyt @ fyt.transpose(0, 2, 1))).sum(axis=0)
+            sums = (fx.transpose(0, 2, 1) @ fy).reshape(q, -1)
+            grad = np.einsum("qnr,nrq->q", fx, r.reshape(n, n_r, -1) @ fy.transpose(1, 2, 0))
+            v = np.einsum("nr,qnr->qn", parts[0], fx) * np.einsum("nc,qnc->qn", parts[3], fy)
+            levels = fx.sum(axis=2) * fy.sum(axis=2) if self.background else None
+        sums_n = sums * (1.0 / n)
+        normal -= sums @ sums_n.T
+        v -= sums_n @ model.T
+        if levels is not None:
+            proj = ev[3]
+            k = max(self.k_used, 1)
+            levels -= levels.mean(axis=1, keepdims=True)
+            normal -= levels @ levels.T * (1.0 / k)
+            v -= levels * (proj.sums * (1.0 / k))
+        return normal, v, grad, ev
 
     def normal_equations(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """J^T J and J^T r of Kaufman's Jacobian J (:meth:`jacobian`) at p, without forming J.
@@ -375,24 +418,14 @@ class TrackModel:
         noise^2. The centring and H enter through sums: g_c^T h_c = g^T h - S_g^T S_h / n with
         S the frame sums, and (H g).(H h) = g.h - (1.g)(1.h) / k per frame.
         """
-        g, (r, model, _, proj, _) = self._model_derivatives(p)
-        q, n = g.shape[:2]
-        flat = g.reshape(q, -1)
-        sums = g.sum(axis=1)
-        sums_n = sums * (1.0 / n)
-        normal = flat @ flat.T
-        normal -= sums @ sums_n.T
-        v = np.einsum("ik,qik->qi", model, g)
-        v -= sums_n @ model.T
-        if self.background:
-            k = max(self.k_used, 1)
-            levels = g.sum(axis=2)  # 1.g_i (g is zero on left-out pixels)
-            levels -= levels.mean(axis=1, keepdims=True)
-            normal -= levels @ levels.T * (1.0 / k)
-            v -= levels * (proj.sums * (1.0 / k))
-        normal -= v @ proj.again(v.T)
+        normal, v, grad, ev = self._products(p)
+        normal -= v @ ev[3].again(v.T)
+        if normal.shape[0] > self.n_params:  # the x and y parts of one width: their sum
+            normal[:, 4] += normal[:, 5]
+            normal[4, :5] += normal[5, :5]
+            grad[4] += grad[5]
+            normal, grad = normal[:5, :5], grad[:5]
         normal *= 1.0 / self.noise**2
-        grad = flat @ r.ravel()
         grad *= -1.0 / self.noise
         if self.prior is not None:
             w = np.asarray(self.sigma_fixed[: self.n_psf]) * self.prior
