@@ -211,10 +211,12 @@ def track_profiles(
                     *profile_derivatives(yc, 0.0, bounds_y, sigma_y))
         return (*profile_and_derivative(xc, 0.0, bounds_x, sigma_x), None,
                 *profile_and_derivative(yc, 0.0, bounds_y, sigma_y), None)
-    mx = bounds_x.shape[-1]
-    z = np.empty((xc.shape[0], 2 * mx + bounds_y.shape[-1]))
-    za, zb, zy = z[:, :mx], z[:, mx : 2 * mx], z[:, 2 * mx :]
-    # z at the start (za) and the end (zb) of the motion, and along y
+    n, mx, my = xc.shape[0], bounds_x.shape[-1], bounds_y.shape[-1]
+    # z at the start (za) and the end (zb) of the motion, and along y, in one buffer whose
+    # parts are contiguous (numpy is slower on strided views of tiny arrays)
+    cut, end = n * mx, 2 * n * mx
+    z = np.empty(end + n * my)
+    za, zb, zy = z[:cut].reshape(n, mx), z[cut:end].reshape(n, mx), z[end:].reshape(n, my)
     np.subtract(bounds_x, xc - 0.5 * length, out=za)
     za /= sigma_x
     np.subtract(za, length / sigma_x, out=zb)
@@ -226,14 +228,14 @@ def track_profiles(
     np.exp(pdf, out=pdf)
     pdf *= _INV_SQRT_2PI
     # x: G((b - a)/s) - G((b - stop)/s) at each boundary (profile_and_derivative)
-    zc = z[:, : 2 * mx] * cdf[:, : 2 * mx]
-    h = zc[:, :mx] - zc[:, mx:]
-    q = pdf[:, :mx] - pdf[:, mx : 2 * mx]
+    zc = z[:end] * cdf[:end]
+    h = zc[:cut] - zc[cut:]
+    q = pdf[:cut] - pdf[cut:end]
     h += q
-    k = cdf[:, :mx] - cdf[:, mx : 2 * mx]
+    h, k, q = h.reshape(n, mx), (cdf[:cut] - cdf[cut:end]).reshape(n, mx), q.reshape(n, mx)
     px = (sigma_x / length) * (h[:, 1:] - h[:, :-1])
     dpx = (k[:, :-1] - k[:, 1:]) / length
-    cy, fy = cdf[:, 2 * mx :], pdf[:, 2 * mx :]
+    cy, fy = cdf[end:].reshape(n, my), pdf[end:].reshape(n, my)
     py = cy[:, 1:] - cy[:, :-1]
     dpy = (fy[:, :-1] - fy[:, 1:]) / sigma_y
     if not widths:

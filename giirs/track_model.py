@@ -319,19 +319,24 @@ class TrackModel:
             return r
         return np.concatenate([r, self._prior_residual(p)])
 
-    def _factors(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple]:
+    def _factors(self, p: np.ndarray, augmented: bool = False
+                 ) -> tuple[np.ndarray, np.ndarray, tuple]:
         """The x and y factors (terms, n, h) and (terms, n, w) of a Gaussian's derivatives
         with the amplitudes held, A_i dP_i/dtheta = sum of outer products fx_ti (x) fy_ti over
         the terms t of theta (x0, vx, y0, vy[, the log widths' x and y parts]; d/dlog(s) =
-        s d/ds), and the evaluation at p they belong to."""
+        s d/ds), and the evaluation at p they belong to. ``augmented``: two more terms, the
+        model P_i = px_i (x) py_i and the constant 1 (x) 1."""
         ev = self.residual_matrix(p)
         _, model, parts, _, u = ev
         px, dpx, spx, py, dpy, spy, sx, sy = parts
         amp = u[: model.shape[0]]
         at = amp * self.tt
         n_terms = 4 + 2 * (self.n_psf > 0)
-        fx = np.empty((n_terms,) + px.shape)
-        fy = np.empty((n_terms,) + py.shape)
+        fx = np.empty((n_terms + 2 * augmented,) + px.shape)
+        fy = np.empty((n_terms + 2 * augmented,) + py.shape)
+        if augmented:
+            fx[n_terms], fy[n_terms] = px, py
+            fx[n_terms + 1] = fy[n_terms + 1] = 1.0
         np.multiply(amp[:, None], dpx, out=fx[0])
         np.multiply(at[:, None], dpx, out=fx[1])
         np.multiply(amp[:, None], px, out=fx[2])
@@ -377,7 +382,7 @@ class TrackModel:
         they come from the 1-D factors, per frame (a.b)(c.d) for the products of outer
         products a (x) c and b (x) d, never forming g; their rows are then the terms of
         :meth:`_factors`."""
-        if not (self.separable and self.weight is None):
+        if not self.separable or self.weight is not None:
             g, ev = self._model_derivatives(p)
             r, model = ev[0], ev[1]
             q, n = g.shape[:2]
@@ -388,15 +393,19 @@ class TrackModel:
             v = np.einsum("ik,qik->qi", model, g)
             levels = g.sum(axis=2) if self.background else None  # 1.g_i (0 off the pixels)
         else:
-            fx, fy, ev = self._factors(p)
-            r, model, parts = ev[0], ev[1], ev[2]
-            q, n, n_r = fx.shape
+            # per frame, the products of every two terms, the model and the constant among
+            # them: (n, q + 2, q + 2)
+            fx, fy, ev = self._factors(p, augmented=True)
+            r, model = ev[0], ev[1]
+            q, (_, n, n_r) = fx.shape[0] - 2, fx.shape
             fxt, fyt = fx.transpose(1, 0, 2), fy.transpose(1, 0, 2)
-            normal = ((fxt @ fxt.transpose(0, 2, 1)) * (fyt @ fyt.transpose(0, 2, 1))).sum(axis=0)
+            per = (fxt @ fxt.transpose(0, 2, 1)) * (fyt @ fyt.transpose(0, 2, 1))
+            normal = per[:, :q, :q].sum(axis=0)
+            v = per[:, q, :q].T  # P_i.g_qi
+            levels = per[:, q + 1, :q].T if self.background else None  # 1.g_qi
+            fx, fy = fx[:q], fy[:q]
             sums = (fx.transpose(0, 2, 1) @ fy).reshape(q, -1)
             grad = np.einsum("qnr,nrq->q", fx, r.reshape(n, n_r, -1) @ fy.transpose(1, 2, 0))
-            v = np.einsum("nr,qnr->qn", parts[0], fx) * np.einsum("nc,qnc->qn", parts[3], fy)
-            levels = fx.sum(axis=2) * fy.sum(axis=2) if self.background else None
         sums_n = sums * (1.0 / n)
         normal -= sums @ sums_n.T
         v -= sums_n @ model.T
