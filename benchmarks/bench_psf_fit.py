@@ -1,11 +1,14 @@
 """Benchmark of the trajectory PSF fit with the PSF width estimated (issue 11).
 
 On the pipeline's own seeds (the line fit with its y phase corrected) of simulated single stars
-(M = 4, 5.5, 7 at sigma_n = 6, y phase 0.3, and the same with a 0.4 px PSF), the median time
-per star of ``fit_track_psf`` with the width held (``psf_mode="fixed"``), estimated with the
-model choice (the default), estimated always, and both widths estimated; the calls take
-turns, so a slow spell of the machine weighs on all alike. Goal printed beside: the fit with
-PSF estimation <= 2 ms per star.
+(M = 4, 5.5, 7 at sigma_n = 6, y phase 0.3, and the same with a 0.4 px PSF), and of the star
+of a daytime sequence of the paper's schedule (``paper_day_sequence``, 2017-04-12 10:00 local,
+its stray light changing over the sequence) fitted with the per-frame background offsets
+(``fit_background=True``, what ``"auto"`` turns on when the region's frame levels vary), the
+median time per star of ``fit_track_psf`` with the width held (``psf_mode="fixed"``),
+estimated with the model choice (the default), estimated always, and both widths estimated;
+the calls take turns, so a slow spell of the machine weighs on all alike. Goal printed beside:
+the fit with PSF estimation <= 2 ms per star (the single stars).
 
 Run: ``python benchmarks/bench_psf_fit.py [--repeat N]``. One core, one BLAS thread.
 """
@@ -18,6 +21,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUME
     os.environ[_var] = "1"
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 
 from bench_pipeline import interleaved_ms, pin_one_core  # noqa: E402 (this folder)
 
@@ -25,6 +29,7 @@ from giirs import instrument  # noqa: E402
 from giirs.fit import PsfFitConfig, fit_track_psf  # noqa: E402
 from giirs.noise_stats import estimate_pixel_noise  # noqa: E402
 from giirs.pipeline import PipelineConfig, measure_track, psf_seed  # noqa: E402
+from giirs.simulate.schedule import paper_day_sequence  # noqa: E402
 from giirs.simulate.subsets import SingleStarCase, simulate_single_star  # noqa: E402
 from giirs.tracks import roi_for_track  # noqa: E402
 
@@ -38,16 +43,19 @@ CONFIGS = {
 }
 
 
-def fit_calls(magnitude: float, psf_sigma: float):
-    """Each configuration's fit of one simulated star, as the pipeline seeds and cuts it."""
+#: The daytime sequence of the table: its index on the paper's schedule at 60 min steps.
+DAY, DAY_SEQUENCE = "2017-04-12", 10
+
+
+def fit_calls(seq, background: bool | str = "auto"):
+    """Each configuration's fit of the star of ``seq``, as the pipeline seeds and cuts it."""
     from giirs.detection import DetectionConfig, detect_stack
 
-    seq, _ = simulate_single_star(SingleStarCase(1, magnitude, 6.0, 0.3, seed=2),
-                                  psf_sigma=psf_sigma)
     frames, times = seq.frames, seq.times
     sigma = max(estimate_pixel_noise(frames), instrument.ROUNDING_SIGMA)
     n_s = instrument.frame_threshold(seq.los_dec, instrument.SPOT_SIZE_PX, seq.frame_rate)
-    cands = [c for c in detect_stack(frames, times, velocity=instrument.drift_velocity(0.0),
+    cands = [c for c in detect_stack(frames, times,
+                                     velocity=instrument.drift_velocity(seq.los_dec),
                                      n_s=n_s, noise_sigma=sigma,
                                      config=DetectionConfig())[0] if c.accepted]
     m = measure_track(frames, times, cands[0], n_s=n_s, noise_sigma=sigma,
@@ -56,6 +64,7 @@ def fit_calls(magnitude: float, psf_sigma: float):
     cut = roi.cut(frames)
     out = {}
     for name, cfg in CONFIGS.items():
+        cfg = dataclasses.replace(cfg, fit_background=background)
         seed = psf_seed(m.lsf, cfg)
         out[name] = (lambda cfg=cfg, seed=seed: fit_track_psf(
             cut, times, seed, origin=roi.origin, noise_sigma=sigma, config=cfg,
@@ -71,14 +80,20 @@ def main(argv: list[str] | None = None) -> int:
     names = list(CONFIGS)
     print("star".ljust(26) + "".join(n.rjust(22) for n in names))
     worst = 0.0
-    for psf_sigma in (0.3, 0.4):
-        for magnitude in (4.0, 5.5, 7.0):
-            calls = fit_calls(magnitude, psf_sigma)
-            t = interleaved_ms(calls, args.repeat)
-            nfev = {n: calls[n]().nfev for n in names}
+    stars = [(f"M {m:g}, PSF {s:g} px", s, m) for s in (0.3, 0.4) for m in (4.0, 5.5, 7.0)]
+    for label, psf_sigma, magnitude in stars + [(f"day {DAY} 10:00, offsets", None, None)]:
+        if psf_sigma is None:
+            calls = fit_calls(paper_day_sequence(DAY, DAY_SEQUENCE, step_minutes=60.0)[0],
+                              background=True)
+        else:
+            calls = fit_calls(simulate_single_star(
+                SingleStarCase(1, magnitude, 6.0, 0.3, seed=2), psf_sigma=psf_sigma)[0])
+        t = interleaved_ms(calls, args.repeat)
+        nfev = {n: calls[n]().nfev for n in names}
+        if psf_sigma is not None:
             worst = max(worst, t["estimate (default)"])
-            print(f"M {magnitude:g}, PSF {psf_sigma:g} px".ljust(26)
-                  + "".join(f"{t[n]:12.2f} ({nfev[n]:2d} ev.)".rjust(22) for n in names))
+        print(label.ljust(26)
+              + "".join(f"{t[n]:12.2f} ({nfev[n]:2d} ev.)".rjust(22) for n in names))
     print(f"goal: the fit with PSF estimation <= {GOAL_MS:g} ms per star: worst median "
           f"{worst:.2f} ms -> {'met' if worst <= GOAL_MS else 'NOT met'}")
     return 0

@@ -69,17 +69,27 @@ def width_score(free: TrackModel, p_held: np.ndarray, frames: np.ndarray,
     """
     free.select(frames)
     p = free.initial(p_held[:4])
+    if not gain:
+        # V = 1: j^T j and j^T r are the Schur complements of J^T J and J^T r over the
+        # trajectory's block, and J itself is not needed
+        normal, grad = free.normal_equations(p)
+        try:
+            a = np.linalg.solve(normal[:4, :4], np.column_stack([normal[:4, 4], grad[:4]]))
+        except np.linalg.LinAlgError:
+            return float("nan")
+        denominator = float(normal[4, 4] - normal[4, :4] @ a[:, 0])
+        if not denominator > 0:
+            return float("nan")
+        return float(grad[4] - normal[4, :4] @ a[:, 1]) ** 2 / denominator
     r, jac = free.residuals(p), free.jacobian(p)
     traj, width = jac[:, :4], jac[:, 4]
     try:
         width = width - traj @ np.linalg.solve(traj.T @ traj, traj.T @ width)
     except np.linalg.LinAlgError:
         return float("nan")
-    var = 1.0
-    if gain:
-        _, model, _, _, u = free.residual_matrix(p)
-        star = np.clip(u[: model.shape[0], None] * model, 0.0, None).ravel()
-        var = 1.0 + star / (gain * free.noise**2)
+    _, model, _, _, u = free.residual_matrix(p)
+    star = np.clip(u[: model.shape[0], None] * model, 0.0, None).ravel()
+    var = 1.0 + star / (gain * free.noise**2)
     denominator = float(np.sum(width * width * var))
     if not denominator > 0:
         return float("nan")
