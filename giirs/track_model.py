@@ -299,7 +299,7 @@ class TrackModel:
             # H P_i = P_i - s_i / k: the centred A_i s_i / k come back as a level per frame,
             # and the offsets b_i = (sum(D_i) - centred(A_i s_i)) / k (they sum to zero)
             level = amp * proj.sums
-            level -= level.mean()
+            level -= level.sum() * (1.0 / n)  # (np.mean's overhead dominates here)
             level *= 1.0 / max(self.k_used, 1)
             r += level[:, None] if self.weight is None else level[:, None] * self.weight
             u = np.concatenate([amp, self._data_sums * (1.0 / max(self.k_used, 1)) - level])
@@ -412,7 +412,7 @@ class TrackModel:
         if levels is not None:
             proj = ev[3]
             k = max(self.k_used, 1)
-            levels -= levels.mean(axis=1, keepdims=True)
+            levels -= levels.sum(axis=1, keepdims=True) * (1.0 / n)
             normal -= levels @ levels.T * (1.0 / k)
             v -= levels * (proj.sums * (1.0 / k))
         return normal, v, grad, ev
@@ -473,6 +473,21 @@ class TrackModel:
         return out
 
 
+def _inverse_and_step(normal: np.ndarray, grad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(J^T J)^-1 and the Gauss-Newton step -(J^T J)^-1 J^T r in one LAPACK call (Cholesky);
+    a normal matrix that is not numerically positive definite goes to np.linalg.inv, which
+    raises LinAlgError when it is singular."""
+    m = normal.shape[0]
+    rhs = np.empty((m, m + 1))
+    rhs[:, :m] = np.eye(m)
+    np.negative(grad, out=rhs[:, m])
+    _, solution, info = dposv(normal, rhs)
+    if info == 0:
+        return solution[:, :m], solution[:, m]
+    inverse = np.linalg.inv(normal)
+    return inverse, -(inverse @ grad)
+
+
 def gauss_newton(model: TrackModel, p: np.ndarray, config
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, int, bool,
                             str]:
@@ -512,11 +527,10 @@ def gauss_newton(model: TrackModel, p: np.ndarray, config
     while nfev < config.max_nfev:
         normal, grad = model.normal_equations(p)
         try:
-            inverse = np.linalg.inv(normal)
+            inverse, step = _inverse_and_step(normal, grad)
         except np.linalg.LinAlgError:
             why = "Gauss-Newton: singular normal matrix"
             break
-        step = -(inverse @ grad)
         std = np.sqrt(np.abs(np.diag(inverse)))
         if np.all(np.abs(step) <= np.maximum(config.step_tolerance * std, MIN_STEP)):
             return p + step, p, normal, inverse, nfev, True, ""
