@@ -306,9 +306,9 @@ def fit_track_psf(
     x_init, y_init = init.at(times)
     hw = config.half_width
     reach_x = hw + FIT_ROW_MARGIN_PX
-    r0 = max(pixel_index(float(np.min(x_init))) - reach_x, origin[0])
-    r1 = min(pixel_index(float(np.max(x_init))) + reach_x + 1, origin[0] + cube.shape[1])
-    yc = pixel_index(float(np.mean(y_init)))
+    r0 = max(pixel_index(float(x_init.min())) - reach_x, origin[0])
+    r1 = min(pixel_index(float(x_init.max())) + reach_x + 1, origin[0] + cube.shape[1])
+    yc = pixel_index(float(y_init.mean()))
     c0 = max(yc - hw, origin[1])
     c1 = min(yc + hw + 1, origin[1] + cube.shape[2])
     if y_limits is not None:
