@@ -531,11 +531,12 @@ def gauss_newton(model: TrackModel, p: np.ndarray, config
         except np.linalg.LinAlgError:
             why = "Gauss-Newton: singular normal matrix"
             break
-        std = np.sqrt(np.abs(np.diag(inverse)))
-        if np.all(np.abs(step) <= np.maximum(config.step_tolerance * std, MIN_STEP)):
+        std = np.sqrt(np.abs(np.diagonal(inverse)))
+        if (np.abs(step) <= np.maximum(config.step_tolerance * std, MIN_STEP)).all():
             return p + step, p, normal, inverse, nfev, True, ""
-        if model.n_psf:
-            step[4:] = np.clip(step[4:], -MAX_LOG_SIGMA_STEP, MAX_LOG_SIGMA_STEP)
+        if model.n_psf:  # (np.clip's wrapper costs more than the two ufuncs)
+            np.minimum(np.maximum(step[4:], -MAX_LOG_SIGMA_STEP, out=step[4:]),
+                       MAX_LOG_SIGMA_STEP, out=step[4:])
         for _ in range(MAX_HALVINGS):
             trial = p + step
             r_new = model.residuals(trial)
