@@ -29,7 +29,7 @@ from scipy import ndimage  # noqa: E402
 from scipy.linalg.lapack import dposv  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
-from giirs import instrument, line_fit, noise, track_model  # noqa: E402
+from giirs import instrument, line_fit, noise, track_model, track_solver  # noqa: E402
 from giirs.detection.stack_image import BINOMIAL, binomial_smooth  # noqa: E402
 from giirs.fit import LineFit, PsfFitConfig, fit_track_psf  # noqa: E402
 from giirs.fusion import comoving_stack  # noqa: E402
@@ -120,12 +120,12 @@ def _psf_fit_rows(repeat: int) -> list[tuple[str, float, float, float]]:
 
     def gauss_newton():
         model._cache = None
-        return track_model.gauss_newton(model, p0, config)[0]
+        return track_solver.gauss_newton(model, p0, config)[0]
 
     def minpack():
         model._cache = None
         return least_squares(model.residuals, p0, jac=model.jacobian, method="lm",
-                             x_scale=track_model.PARAM_SCALE[:4]).x
+                             x_scale=track_solver.PARAM_SCALE[:4]).x
 
     gn, lm = gauss_newton(), minpack()
     whole = fit_track_psf(cube, times, seed, noise_sigma=4.0, config=config)

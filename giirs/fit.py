@@ -15,7 +15,7 @@ tests of its residuals ``giirs.misfit``; the PSF width is estimated with the tra
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from collections import namedtuple
 
 import numpy as np
 
@@ -26,7 +26,8 @@ from giirs.misfit import MISFIT_P_VALUE, noise_test, solve_width_block, width_sc
 from giirs.noise_stats import region_level_varies
 from giirs.result import TrajectoryFit
 from giirs.robust import median
-from giirs.track_model import PSF_MODES, TrackModel, gauss_newton, psf_parameter_count
+from giirs.track_model import PSF_MODES, TrackModel, psf_parameter_count
+from giirs.track_solver import gauss_newton
 
 __all__ = ["LineFit", "fit_track_lsf", "PsfFitConfig", "PsfTrackFit", "fit_track_psf",
            "FIT_ROW_MARGIN_PX", "MIN_LINE_FRAMES", "MISFIT_P_VALUE", "WIDTH_TEST_CHI2",
@@ -392,19 +393,9 @@ def held_start(p: np.ndarray, covariance: np.ndarray, model: TrackModel) -> np.n
         return p[:4].copy()
 
 
-class _Fit(NamedTuple):
-    """One fit: solution, last evaluated point, J^T J there and its inverse (None: singular),
-    how the optimiser ended, the frames' reduced chi-square, the frames used, evaluations."""
-
-    p: np.ndarray
-    p_eval: np.ndarray
-    normal: np.ndarray
-    covariance: np.ndarray | None
-    success: bool
-    message: str
-    chi2: np.ndarray
-    use: np.ndarray
-    nfev: int
+#: One fit: solution, last evaluated point, J^T J there and its inverse (None: singular), how the
+#: optimiser ended, the frames' reduced chi-square, the frames used, evaluations.
+_Fit = namedtuple("_Fit", "p p_eval normal covariance success message chi2 use nfev")
 
 
 def _fit(model: TrackModel, p: np.ndarray, use: np.ndarray, config: PsfFitConfig,

@@ -3,7 +3,8 @@
 :func:`giirs.fit.fit_track_psf` fits one pixel-integrated Gaussian moving on a straight line to
 all raw frames at once. This module holds its numerical core: the temporally centred data, the
 variable-projection residuals (per-frame energies and background offsets solved exactly for
-each trial of the non-linear parameters), Kaufman's Jacobian, and the Gauss-Newton iterations.
+each trial of the non-linear parameters), Kaufman's Jacobian and its normal equations; the
+Gauss-Newton iterations that minimise them are ``giirs.track_solver``.
 
 The non-linear parameters are the trajectory (x0, vx, y0, vy) and, when the PSF is estimated
 (``PsfFitConfig.psf_mode``), its width: ``"estimate"`` one width (both axes, in their
@@ -20,12 +21,11 @@ import math
 
 import numpy as np
 from scipy.linalg.lapack import dposv, dpotrs
-from scipy.optimize import least_squares
 
 from giirs.geometry import pixel_edges
 from giirs.psf import profile_derivatives, track_profiles
 
-__all__ = ["TrackModel", "gauss_newton", "psf_parameter_count", "PSF_MODES", "PARAM_SCALE"]
+__all__ = ["TrackModel", "psf_parameter_count", "PSF_MODES", "SIGMA_LIMITS_PX"]
 
 #: How the fit treats the PSF: width held at ``sigma_psf``; one circular width fitted with the
 #: trajectory; separate x and y widths fitted (the y one weakly, docs/psf.md); a core + halo of
@@ -34,27 +34,13 @@ PSF_MODES = ("fixed", "estimate", "estimate_xy", "core_halo")
 #: Start of the core + halo model: halo width over the core's and the halo's energy fraction
 #: (a Moffat of beta 2.5 or an obstructed Airy pattern are fitted best near 2.3-3.5 and 0.3-0.45).
 HALO_START_RATIO, HALO_START_WEIGHT = 2.5, 0.3
-#: Parameter steps below this (pixels, pixels per second, log width) end the Gauss-Newton
-#: iterations whatever the standard errors.
-MIN_STEP = 1e-6
-#: Times a Gauss-Newton step is halved before the direction is given up.
-MAX_HALVINGS = 6
-#: Relative rise of the sum of squares a step may cause and still count as descent (rounding).
-SS_RISE_TOLERANCE = 1e-12
 #: Relative condition number below which the Gram matrix's singular values are dropped.
 GRAM_RCOND = 1e-10
-#: Tolerances of the Levenberg-Marquardt fallback on the cost and on the parameters.
-LM_FTOL, LM_XTOL = 1e-6, 1e-7
-#: Largest change of log(width) in one Gauss-Newton step: a faint star's first step may point
-#: far off, and a factor 1.5 per step still reaches any plausible width in two or three.
-MAX_LOG_SIGMA_STEP = 0.4
 #: Range of the fitted widths, pixels: a faint star's y width, weakly tied (docs/psf.md), may
 #: otherwise run to zero or infinity; the profiles need 0 < sigma < inf.
 SIGMA_LIMITS_PX = (0.03, 5.0)
 _LOG_LIMITS = np.log(SIGMA_LIMITS_PX)
 _LOG_LIMITS_F = tuple(float(v) for v in _LOG_LIMITS)
-#: Parameter scales (x0, vx, y0, vy, log widths or the core + halo's log widths and logit fraction)
-PARAM_SCALE = np.array([0.1, 0.05, 0.1, 0.05, 0.1, 0.1, 0.3])
 
 
 def psf_parameter_count(mode: str) -> int:
@@ -65,10 +51,9 @@ def psf_parameter_count(mode: str) -> int:
 
 
 class _Projection:
-    """What projecting off the span of the centred design needs at one evaluation: the Gram
-    matrix factorised once (its Cholesky factor, LAPACK dposv/dpotrs; for a Gram matrix made
-    singular by a frame whose model vanishes, the matrix itself for a minimum-norm
-    least-squares solution) and, with background offsets, the model's per-frame sums."""
+    """What projecting off the centred design's span needs at one evaluation: the Gram matrix
+    factorised once (Cholesky, LAPACK dposv/dpotrs; singular when a frame's model vanishes:
+    minimum-norm least squares) and, with background offsets, the model's frame sums."""
 
     __slots__ = ("chol", "gram", "sums")
 
@@ -81,18 +66,12 @@ class _Projection:
         if info == 0:
             self.chol = chol
             return solution
-        return np.linalg.lstsq(self.gram, rhs, rcond=GRAM_RCOND)[0]
+        return self.again(rhs)
 
     def again(self, rhs: np.ndarray) -> np.ndarray:
         if self.chol is not None:
             return dpotrs(self.chol, rhs)[0]
         return np.linalg.lstsq(self.gram, rhs, rcond=GRAM_RCOND)[0]
-
-
-def solve(gram: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """Solve the normal equations; a frame whose model vanishes (spot off the region) makes
-    the Gram matrix singular, and then the minimum-norm least-squares solution is taken."""
-    return _Projection(gram).first(rhs)
 
 
 class TrackModel:
@@ -196,8 +175,8 @@ class TrackModel:
 
     def select(self, frames: np.ndarray) -> None:
         """Fit the frames ``frames`` (bool, shape (C,)): centre the data over them."""
+        self._cache = None
         if self.frames is not None and np.array_equal(frames, self.frames):
-            self._cache = None
             return
         self.frames = np.array(frames, bool)
         self.tt = self.tt_all[frames]
@@ -210,7 +189,6 @@ class TrackModel:
             ones = 1.0 if self.weight is None else self.weight
             data -= (self._data_sums * (1.0 / max(self.k_used, 1)))[:, None] * ones
         self.data = data
-        self._cache = None
 
     def profiles(self, p: np.ndarray) -> tuple[np.ndarray, tuple]:
         """Model P (n, K) of the selected frames, and what its derivatives along x, y and the
@@ -377,11 +355,9 @@ class TrackModel:
         return g, ev
 
     def _products(self, p: np.ndarray) -> tuple:
-        """(g_c^T g_c, V, g^T r) of the derivatives g at p, with H applied for background
-        offsets (:meth:`normal_equations`), and the evaluation. For a Gaussian on all pixels
-        they come from the 1-D factors, per frame (a.b)(c.d) for the products of outer
-        products a (x) c and b (x) d, never forming g; their rows are then the terms of
-        :meth:`_factors`."""
+        """(g_c^T g_c, V, g^T r) at p, H applied for background offsets (:meth:`normal_equations`),
+        and the evaluation. For a Gaussian on all pixels from the 1-D factors, never forming g:
+        per frame (a.b)(c.d) for outer products a (x) c and b (x) d (rows: the terms)."""
         if not self.separable or self.weight is not None:
             g, ev = self._model_derivatives(p)
             r, model = ev[0], ev[1]
@@ -422,10 +398,10 @@ class TrackModel:
 
         With g the model's derivatives at fixed amplitudes, centred over the frames (and with
         background offsets, their per-frame pixel means removed: H g), and V = (H P)^T g,
-        J = -(g - X G^-1 V) / noise; the residuals r are orthogonal to the design's span and
-        centred themselves, so J^T r = -g^T r / noise and J^T J = (g^T g - V^T G^-1 V) /
-        noise^2. The centring and H enter through sums: g_c^T h_c = g^T h - S_g^T S_h / n with
-        S the frame sums, and (H g).(H h) = g.h - (1.g)(1.h) / k per frame.
+        J = -(g - X G^-1 V) / noise; r is orthogonal to the design's span and centred, so
+        J^T r = -g^T r / noise and J^T J = (g^T g - V^T G^-1 V) / noise^2. Centring and H enter
+        by sums: g_c^T h_c = g^T h - S_g^T S_h / n (S the frame sums), (H g).(H h) = g.h -
+        (1.g)(1.h) / k per frame.
         """
         normal, v, grad, ev = self._products(p)
         normal -= v @ ev[3].again(v.T)
@@ -471,91 +447,3 @@ class TrackModel:
         out = np.full(self.tt_all.shape, np.nan)
         out[self.frames] = np.einsum("ik,ik->i", r, r) / max(self.k_used, 1)
         return out
-
-
-def _inverse_and_step(normal: np.ndarray, grad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(J^T J)^-1 and the Gauss-Newton step -(J^T J)^-1 J^T r in one LAPACK call (Cholesky);
-    a normal matrix that is not numerically positive definite goes to np.linalg.inv, which
-    raises LinAlgError when it is singular."""
-    m = normal.shape[0]
-    rhs = np.empty((m, m + 1))
-    rhs[:, :m] = np.eye(m)
-    np.negative(grad, out=rhs[:, m])
-    _, solution, info = dposv(normal, rhs)
-    if info == 0:
-        return solution[:, :m], solution[:, m]
-    inverse = np.linalg.inv(normal)
-    return inverse, -(inverse @ grad)
-
-
-def gauss_newton(model: TrackModel, p: np.ndarray, config
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, int, bool,
-                            str]:
-    """Minimise the variable-projection residuals over the non-linear parameters.
-
-    Plain Gauss-Newton steps (halved while they raise the sum of squares) from a seed that is
-    already within a fraction of a pixel take 2-4 evaluations of residuals and Jacobian on the
-    simulator's tracks, fewer than ``least_squares(method="lm")`` needs from the same seed.
-    The steps solve the normal equations of :meth:`TrackModel.normal_equations`, which never
-    form the Jacobian itself. The stopping rule is statistical (``config.step_tolerance``);
-    MINPACK's Levenberg-Marquardt (``least_squares(method="lm")``) takes over when the steps
-    fail, e.g. from a poor seed.
-
-    Returns
-    -------
-    p : ndarray, shape (n_params,)
-        The solution.
-    p_eval : ndarray, shape (n_params,)
-        The last point where the model was evaluated: p without its final step, which is a
-        small fraction of the standard errors. Amplitudes, chi-square and covariance are taken
-        there rather than paying one more evaluation.
-    normal : ndarray, shape (n_params, n_params)
-        J^T J of the noise-scaled residuals at ``p_eval``.
-    covariance : ndarray, shape (n_params, n_params), or None
-        Its inverse, the covariance of the parameters in units of the noise (None: singular).
-    nfev : int
-        Model evaluations.
-    success : bool
-    message : str
-        Why the Gauss-Newton steps gave way to Levenberg-Marquardt and how that ended ("" when
-        the steps converged).
-    """
-    r = model.residuals(p)
-    ss = float(r @ r)
-    nfev = 1
-    why = "Gauss-Newton: out of evaluations"
-    while nfev < config.max_nfev:
-        normal, grad = model.normal_equations(p)
-        try:
-            inverse, step = _inverse_and_step(normal, grad)
-        except np.linalg.LinAlgError:
-            why = "Gauss-Newton: singular normal matrix"
-            break
-        std = np.sqrt(np.abs(np.diagonal(inverse)))
-        if (np.abs(step) <= np.maximum(config.step_tolerance * std, MIN_STEP)).all():
-            return p + step, p, normal, inverse, nfev, True, ""
-        if model.n_psf:  # (np.clip's wrapper costs more than the two ufuncs)
-            np.minimum(np.maximum(step[4:], -MAX_LOG_SIGMA_STEP, out=step[4:]),
-                       MAX_LOG_SIGMA_STEP, out=step[4:])
-        for _ in range(MAX_HALVINGS):
-            trial = p + step
-            r_new = model.residuals(trial)
-            nfev += 1
-            ss_new = float(r_new @ r_new)
-            if ss_new <= ss * (1.0 + SS_RISE_TOLERANCE):
-                break
-            step *= 0.5
-        else:
-            why = "Gauss-Newton: no descent"
-            break  # no descent along the Gauss-Newton direction
-        p, r, ss = trial, r_new, ss_new
-    res = least_squares(model.residuals, p, jac=model.jacobian, method="lm",
-                        max_nfev=config.max_nfev, ftol=LM_FTOL, xtol=LM_XTOL,
-                        x_scale=PARAM_SCALE[: model.n_params])
-    normal = res.jac.T @ res.jac
-    try:
-        inverse = np.linalg.inv(normal)
-    except np.linalg.LinAlgError:
-        inverse = None
-    return (res.x, res.x, normal, inverse, nfev + int(res.nfev), bool(res.success),
-            f"{why}; Levenberg-Marquardt: {res.message}")

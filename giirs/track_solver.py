@@ -1,0 +1,122 @@
+"""The Gauss-Newton iterations of the trajectory-constrained PSF fit (``giirs.track_model``).
+
+:func:`gauss_newton` minimises a :class:`giirs.track_model.TrackModel`'s variable-projection
+residuals over the non-linear parameters (trajectory and PSF widths) from its normal
+equations, with MINPACK's Levenberg-Marquardt as the fallback when the steps fail.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy.linalg.lapack import dposv
+from scipy.optimize import least_squares
+
+if TYPE_CHECKING:
+    from giirs.track_model import TrackModel
+
+__all__ = ["gauss_newton", "PARAM_SCALE", "MIN_STEP"]
+
+#: Parameter steps below this (pixels, pixels per second, log width) end the Gauss-Newton
+#: iterations whatever the standard errors.
+MIN_STEP = 1e-6
+#: Times a Gauss-Newton step is halved before the direction is given up.
+MAX_HALVINGS = 6
+#: Relative rise of the sum of squares a step may cause and still count as descent (rounding).
+SS_RISE_TOLERANCE = 1e-12
+#: Tolerances of the Levenberg-Marquardt fallback on the cost and on the parameters.
+LM_FTOL, LM_XTOL = 1e-6, 1e-7
+#: Largest change of log(width) in one Gauss-Newton step: a faint star's first step may point
+#: far off, and a factor 1.5 per step still reaches any plausible width in two or three.
+MAX_LOG_SIGMA_STEP = 0.4
+#: Parameter scales (x0, vx, y0, vy, log widths or the core + halo's log widths and logit fraction)
+PARAM_SCALE = np.array([0.1, 0.05, 0.1, 0.05, 0.1, 0.1, 0.3])
+
+
+def _inverse_and_step(normal: np.ndarray, grad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(J^T J)^-1 and the Gauss-Newton step -(J^T J)^-1 J^T r in one LAPACK call (Cholesky);
+    a normal matrix that is not numerically positive definite goes to np.linalg.inv, which
+    raises LinAlgError when it is singular."""
+    m = normal.shape[0]
+    rhs = np.empty((m, m + 1))
+    rhs[:, :m] = np.eye(m)
+    np.negative(grad, out=rhs[:, m])
+    _, solution, info = dposv(normal, rhs)
+    if info == 0:
+        return solution[:, :m], solution[:, m]
+    inverse = np.linalg.inv(normal)
+    return inverse, -(inverse @ grad)
+
+
+def gauss_newton(model: TrackModel, p: np.ndarray, config
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, int, bool,
+                            str]:
+    """Minimise the variable-projection residuals over the non-linear parameters.
+
+    Plain Gauss-Newton steps (halved while they raise the sum of squares) from a seed that is
+    already within a fraction of a pixel take 2-4 evaluations of residuals and Jacobian on the
+    simulator's tracks, fewer than ``least_squares(method="lm")`` needs from the same seed.
+    The steps solve the normal equations of :meth:`TrackModel.normal_equations`, which never
+    form the Jacobian itself. The stopping rule is statistical (``config.step_tolerance``);
+    MINPACK's Levenberg-Marquardt (``least_squares(method="lm")``) takes over when the steps
+    fail, e.g. from a poor seed.
+
+    Returns
+    -------
+    p : ndarray, shape (n_params,)
+        The solution.
+    p_eval : ndarray, shape (n_params,)
+        The last point where the model was evaluated: p without its final step, which is a
+        small fraction of the standard errors. Amplitudes, chi-square and covariance are taken
+        there rather than paying one more evaluation.
+    normal : ndarray, shape (n_params, n_params)
+        J^T J of the noise-scaled residuals at ``p_eval``.
+    covariance : ndarray, shape (n_params, n_params), or None
+        Its inverse, the covariance of the parameters in units of the noise (None: singular).
+    nfev : int
+        Model evaluations.
+    success : bool
+    message : str
+        Why the Gauss-Newton steps gave way to Levenberg-Marquardt and how that ended ("" when
+        the steps converged).
+    """
+    r = model.residuals(p)
+    ss = float(r @ r)
+    nfev = 1
+    why = "Gauss-Newton: out of evaluations"
+    while nfev < config.max_nfev:
+        normal, grad = model.normal_equations(p)
+        try:
+            inverse, step = _inverse_and_step(normal, grad)
+        except np.linalg.LinAlgError:
+            why = "Gauss-Newton: singular normal matrix"
+            break
+        std = np.sqrt(np.abs(np.diagonal(inverse)))
+        if (np.abs(step) <= np.maximum(config.step_tolerance * std, MIN_STEP)).all():
+            return p + step, p, normal, inverse, nfev, True, ""
+        if model.n_psf:  # (np.clip's wrapper costs more than the two ufuncs)
+            np.minimum(np.maximum(step[4:], -MAX_LOG_SIGMA_STEP, out=step[4:]),
+                       MAX_LOG_SIGMA_STEP, out=step[4:])
+        for _ in range(MAX_HALVINGS):
+            trial = p + step
+            r_new = model.residuals(trial)
+            nfev += 1
+            ss_new = float(r_new @ r_new)
+            if ss_new <= ss * (1.0 + SS_RISE_TOLERANCE):
+                break
+            step *= 0.5
+        else:
+            why = "Gauss-Newton: no descent"
+            break  # no descent along the Gauss-Newton direction
+        p, r, ss = trial, r_new, ss_new
+    res = least_squares(model.residuals, p, jac=model.jacobian, method="lm",
+                        max_nfev=config.max_nfev, ftol=LM_FTOL, xtol=LM_XTOL,
+                        x_scale=PARAM_SCALE[: model.n_params])
+    normal = res.jac.T @ res.jac
+    try:
+        inverse = np.linalg.inv(normal)
+    except np.linalg.LinAlgError:
+        inverse = None
+    return (res.x, res.x, normal, inverse, nfev + int(res.nfev), bool(res.success),
+            f"{why}; Levenberg-Marquardt: {res.message}")
