@@ -19,7 +19,7 @@ from giirs.noise_stats import difference_noise
 from giirs.track_model import TrackModel
 
 __all__ = ["MISFIT_P_VALUE", "LOCAL_NOISE_MARGIN_PX", "MIN_LOCAL_NOISE_VALUES", "noise_test",
-           "width_score", "width_z2"]
+           "solve_width_block", "width_score", "width_z2"]
 
 #: A fit is flagged as a misfit of its PSF model when its p-value is below this: one false alarm
 #: in a thousand fits with the right model and the noise right (docs/psf.md). The p-value is the
@@ -69,28 +69,51 @@ def width_score(free: TrackModel, p_held: np.ndarray, frames: np.ndarray,
     """
     free.select(frames)
     p = free.initial(p_held[:4])
+    if not gain:
+        # V = 1: j^T j and j^T r are the Schur complements of J^T J and J^T r over the
+        # trajectory's block, and J itself is not needed
+        normal, grad = free.normal_equations(p)
+        try:
+            a = np.linalg.solve(normal[:4, :4], np.column_stack([normal[:4, 4], grad[:4]]))
+        except np.linalg.LinAlgError:
+            return float("nan")
+        denominator = float(normal[4, 4] - normal[4, :4] @ a[:, 0])
+        if not denominator > 0:
+            return float("nan")
+        return float(grad[4] - normal[4, :4] @ a[:, 1]) ** 2 / denominator
     r, jac = free.residuals(p), free.jacobian(p)
     traj, width = jac[:, :4], jac[:, 4]
     try:
         width = width - traj @ np.linalg.solve(traj.T @ traj, traj.T @ width)
     except np.linalg.LinAlgError:
         return float("nan")
-    var = 1.0
-    if gain:
-        _, model, _, _, u = free.residual_matrix(p)
-        star = np.clip(u[: model.shape[0], None] * model, 0.0, None).ravel()
-        var = 1.0 + star / (gain * free.noise**2)
+    _, model, _, _, u = free.residual_matrix(p)
+    star = np.clip(u[: model.shape[0], None] * model, 0.0, None).ravel()
+    var = 1.0 + star / (gain * free.noise**2)
     denominator = float(np.sum(width * width * var))
     if not denominator > 0:
         return float("nan")
     return float(width @ r) ** 2 / denominator
 
 
-def width_z2(p: np.ndarray, jac: np.ndarray, model: TrackModel) -> float:
-    """Wald statistic of the fitted log widths against the configured ones (noise-scaled)."""
+def solve_width_block(covariance: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """C_ww^-1 d for the widths' block C_ww = covariance[4:, 4:] (a division for one width)."""
+    if d.shape[0] == 1:
+        c = covariance[4, 4]
+        if not c != 0:
+            raise np.linalg.LinAlgError("zero variance of the width")
+        return d / c
+    return np.linalg.solve(covariance[4:, 4:], d)
+
+
+def width_z2(p: np.ndarray, covariance: np.ndarray | None, model: TrackModel) -> float:
+    """Wald statistic of the fitted log widths against the configured ones (noise-scaled).
+
+    ``covariance`` is (J^T J)^-1 of the noise-scaled residuals (None: J^T J singular)."""
+    if covariance is None:
+        return float("inf")
+    d = p[4:] - np.log(model.sigma_fixed[: model.n_psf])
     try:
-        cov = np.linalg.inv(jac.T @ jac)[4:, 4:]
-        d = p[4:] - np.log(model.sigma_fixed[: model.n_psf])
-        return float(d @ np.linalg.solve(cov, d))
+        return float(d @ solve_width_block(covariance, d))
     except np.linalg.LinAlgError:
         return float("inf")
