@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.special import expit  # the logistic function, without exp overflow warnings
 
 __all__ = ["FORMAT_VERSION", "PsfCalibration", "PsfCalibrationError", "build_calibration",
            "pool_widths", "MIN_SEQUENCES"]
@@ -313,7 +314,7 @@ def build_calibration(sequences: Iterable[Any], config: Any = None, *,
         # covariance is nearest to Gaussian
         theta, tcov = pool_widths(np.array(shapes), np.array(shape_covs))
         core, halo_s = float(np.exp(theta[0])), float(np.exp(theta[1]))
-        w = float(1.0 / (1.0 + np.exp(-theta[2])))
+        w = float(expit(theta[2]))
         core_err = core * float(np.sqrt(tcov[0, 0]))
         return PsfCalibration(core, core, core_err, core_err, len(shapes), model="core_halo",
                               halo_sigma=halo_s, halo_weight=w, **common)

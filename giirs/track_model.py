@@ -21,6 +21,7 @@ import math
 
 import numpy as np
 from scipy.linalg.lapack import dposv, dpotrs
+from scipy.special import expit  # the logistic function, without exp overflow warnings
 
 from giirs.geometry import pixel_edges
 from giirs.psf import profile_derivatives, track_profiles
@@ -157,7 +158,7 @@ class TrackModel:
     def halo_shape(self, p: np.ndarray) -> tuple[float, float]:
         """(halo width, halo energy fraction) of the core + halo model at p."""
         return (float(np.exp(np.clip(p[5], *_LOG_LIMITS))),
-                float(1.0 / (1.0 + np.exp(-p[6]))))
+                float(expit(p[6])))
 
     def widths(self, p: np.ndarray) -> tuple[float, float]:
         """PSF widths (sigma_x, sigma_y) at the parameters p, pixels."""
