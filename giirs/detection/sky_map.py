@@ -168,23 +168,18 @@ def saturated_per_frame(frames: np.ndarray, saturation: float,
                         peak: float | None = None) -> np.ndarray:
     """Number of pixel samples at or above ``saturation`` in each frame.
 
-    Most cubes have none, which ``frames.max()`` (or the ``peak`` the caller has) tells; else
-    the pixels saturated in some frame are found by the maximum over time and only they are
-    compared frame by frame (a few dozen for a bright star): each a fraction of the cost of
-    comparing every sample, with the same counts.
+    Most cubes have none, which ``frames.max()`` (or the ``peak`` the caller has) tells.
+    Otherwise each frame is counted on its own: ``np.count_nonzero`` of a frame's comparison
+    is about three times quicker than the same count with ``axis=(1, 2)`` over the cube.
 
     Returns
     -------
     ndarray of int, shape (C,)
     """
     n = frames.shape[0]
-    counts = np.zeros(n, dtype=np.int64)
     if not n or (frames.max() if peak is None else peak) < saturation:
-        return counts
-    ever = np.flatnonzero(np.fmax.reduce(frames, axis=0).ravel() >= saturation)
-    if ever.size:
-        counts = np.count_nonzero(frames.reshape(n, -1)[:, ever] >= saturation, axis=1)
-    return counts
+        return np.zeros(n, dtype=np.int64)
+    return np.array([np.count_nonzero(frame >= saturation) for frame in frames], np.int64)
 
 
 def saturation_guard(frames: np.ndarray, saturation: float,
