@@ -80,16 +80,18 @@ def estimate_pixel_noise(frames: np.ndarray, step: int = 3) -> float:
     return mad_sigma(diff) / float(np.sqrt(2.0))
 
 
-def temporal_noise_sigma(frames: np.ndarray, pairs: int = 2) -> float:
+def temporal_noise_sigma(frames: np.ndarray, pairs: int = 1) -> float:
     """Per-pixel temporal noise sigma from the clipped variance of frame differences.
 
     Unlike :func:`estimate_pixel_noise`, whose median of integer differences moves in steps
     of a count, the variance of the differences of ``pairs`` pairs of middle frames over every
-    pixel (0.2 million values) is continuous and pins sigma to about 0.2 %, rounding included:
-    what the chi-square test of the PSF fit (giirs.fit.MISFIT_P_VALUE) needs, since a 3 % error
-    in sigma moves a chi-square of 2000 degrees of freedom by 3 of its standard deviations.
-    Each difference's median is removed first (a sky level that changes between frames), and
-    differences beyond ``NOISE_CLIP_SIGMA`` robust sigmas (stars, impulse hits) left out.
+    pixel (84 000 values a pair) is continuous and pins sigma to 1 / sqrt(2 N), 0.25 % for one
+    pair, rounding included: the scale of the PSF fit's residuals, its width test and, where
+    a track's surroundings are too small for their own noise (``giirs.misfit``), of its
+    chi-square test, where a 3 % error in sigma would move a chi-square of 2000 degrees of
+    freedom by 3 of its standard deviations. Each difference's median is removed first (a sky
+    level that changes between frames), and differences beyond ``NOISE_CLIP_SIGMA`` robust
+    sigmas (stars, impulse hits) left out.
 
     Parameters
     ----------

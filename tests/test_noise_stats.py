@@ -10,6 +10,7 @@ from giirs.noise_stats import (
     estimate_pixel_noise,
     region_level_varies,
     sky_level_varies,
+    temporal_noise_sigma,
 )
 
 
@@ -36,6 +37,22 @@ def test_pixel_noise_is_the_white_noise_to_one_step_of_the_integer_mad():
     rng = np.random.default_rng(0)
     floats = 200.0 + 5.0 * rng.standard_normal((330,)) + 2.5 * rng.standard_normal((24, 256, 330))
     assert estimate_pixel_noise(floats) == pytest.approx(2.5, rel=0.04)  # ~3 x its 1.2 %
+
+
+def test_temporal_noise_is_the_white_noise_to_its_sampling_error_with_stars_and_hits():
+    # One pair of middle frames, 84 480 differences: sigma to 1 / sqrt(2 N) = 0.24 %, rounding
+    # included (sqrt(sigma_n^2 + 1/12)), not moved by bright stars (their moving spots leave
+    # large differences) or impulse hits, which the clip leaves out; a sky brightening during
+    # the sequence is taken off with each difference's median.
+    for k, sigma_n in enumerate((1.5, 2.5, 6.0, 10.0)):
+        frames = _sky(sigma_n, 10 + k, ramp=30.0).astype(np.float64)
+        frames[:, 100:104, 50:54] += np.linspace(0, 4000, 24)[:, None, None]  # a changing blob
+        frames[12, 7, 7] += 3000.0  # an impulse in one frame of the pair
+        frames = np.rint(frames).astype(np.uint16)
+        truth = np.sqrt(sigma_n**2 + 1.0 / 12.0)
+        est = temporal_noise_sigma(frames)
+        assert est == pytest.approx(truth, rel=3 * 0.0025), (sigma_n, est, truth)
+    assert temporal_noise_sigma(np.full((4, 20, 20), 300, np.uint16)) == 0.0
 
 
 def test_sky_level_test_ignores_a_steady_sky_and_sees_a_brightening_one():
