@@ -194,7 +194,8 @@ def _recognise(
         "status": rec.status,
         "reason": rec.reason,
         "confidence": rec.confidence,
-        "identifications": [dataclasses.asdict(i) for i in rec.identifications],
+        # (the fields are scalars: no need for asdict's recursive copy)
+        "identifications": [dict(vars(i)) for i in rec.identifications],
     }
     recorder.stage("recognise", identifications=extra["recognition"]["identifications"],
                    reason=rec.reason, confidence=rec.confidence, status=rec.status)

@@ -68,3 +68,10 @@ def test_worker_processes_run_the_configuration_they_are_given():
     assert list(two["method"]) == ["lsf", "lsf"]  # the paper's positions, not the PSF fit
     cols = ["sequence", "status", "n_stars", "x0", "y0", "residual_rms"]
     assert one[cols].equals(two[cols])
+
+
+@pytest.mark.parametrize("size", [14, 0, -3, 15.0, True])
+def test_detection_config_wants_an_odd_highpass_box(size):
+    # the high-pass box is centred on its pixel (giirs.detection.stack_image.box_mean)
+    with pytest.raises(ValueError, match="highpass_px"):
+        DetectionConfig(highpass_px=size)

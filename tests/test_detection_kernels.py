@@ -15,7 +15,7 @@ from scipy import ndimage
 
 from giirs.detection import sky_map
 from giirs.detection.point_source import flux_consistency, profile_width
-from giirs.detection.stack_image import normalised_stack, stack_peaks
+from giirs.detection.stack_image import box_mean, normalised_stack, stack_peaks
 from giirs.fusion import comoving_stack, frame_shifts
 from giirs.robust import row_medians
 from giirs.simulate.schedule import paper_day_sequence
@@ -296,3 +296,20 @@ def test_saturated_per_frame_counts_every_saturated_sample():
         assert np.array_equal(saturated_per_frame(cube, 4095, float(cube.max())), truth)
     assert not saturated_per_frame(frames, 5000).any()
     assert saturated_per_frame(frames[:0], 4095).shape == (0,)
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (5, 7), (40, 3), (262, 330)])
+@pytest.mark.parametrize("size", [1, 3, 15, 31])
+def test_box_mean_is_scipys_uniform_filter_with_edges_replicated(shape, size):
+    # boxes wider than the image included: its edge values repeat as far as the box reaches
+    image = np.random.default_rng(size).normal(100.0, 30.0, shape).astype(np.float32)
+    expected = ndimage.uniform_filter(image, size, mode="nearest")
+    got = box_mean(image, size)
+    assert got.dtype == np.float32 and got.shape == shape
+    # float32 sums in another order: rounding of a few ulp of the values
+    np.testing.assert_allclose(got, expected, rtol=0, atol=2e-5 * np.abs(image).max())
+
+
+def test_box_mean_refuses_an_even_box():
+    with pytest.raises(ValueError, match="odd"):
+        box_mean(np.zeros((4, 4), np.float32), 4)

@@ -187,3 +187,31 @@ def test_every_identification_is_finite(method):
         assert rec.target == 0
         for ident in rec.identifications:
             assert np.isfinite([ident.predicted_x, ident.predicted_y, ident.magnitude]).all()
+
+
+def test_one_detection_shortcut_finds_what_the_matching_finds():
+    # The one-detection path of hypotheses against the general one-to-one matching, on real
+    # predicted fields (to V 7.5, more candidates than the default's) and detections near them.
+    from giirs.field import merge_double_candidates
+    from giirs.recognition import prior
+
+    cfg = RecognitionConfig(mag_limit=7.5)
+    rng = np.random.default_rng(3)
+    compared = 0
+    for ra in rng.uniform(0.0, 360.0, 12):
+        field = merge_double_candidates(
+            predict_field(float(ra), float(rng.uniform(-8, 8)), DATE, 4.0,
+                          mag_limit=cfg.mag_limit, margin_px=cfg.candidate_margin_px),
+            cfg.double_star_px)
+        # detections within the pointing-error range of a candidate
+        for _ in range(5 if len(field) else 0):
+            k = rng.integers(len(field))
+            x = np.array([field.x[k] + rng.uniform(-15, 15)])
+            y = np.array([field.y[k] + rng.uniform(-15, 15)])
+            m = np.array([rng.uniform(3, 8)])
+            ox, oy = x[:, None] - field.x[None, :], y[:, None] - field.y[None, :]
+            ok = np.hypot(ox, oy) <= cfg.max_pointing_error_px + cfg.match_tol_px
+            fast = prior.hypotheses(x, y, m, field, cfg)
+            assert fast == prior._matched(x, y, m, field, cfg, ox, oy, ok)
+            compared += len(fast)
+    assert compared >= 20  # interpretations compared, not only empty lists

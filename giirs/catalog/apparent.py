@@ -85,7 +85,8 @@ def satellite_gcrs_posvel(
     """Geocentric position and velocity of the geostationary satellite in GCRS.
 
     The satellite sits at r = 42 164 km above the equator at the sub-satellite longitude, fixed
-    in ITRS. The IAU 2006/2000A celestial-to-intermediate matrix (``erfa.c2i06a``) and the
+    in ITRS. The IAU 2000B celestial-to-intermediate matrix (``erfa.c2i00b``: the pole to
+    1 mas, 0.2 m at the satellite, in a seventh of the time of IAU 2006/2000A) and the
     Earth rotation angle (``erfa.era00``) turn it into GCRS, and its velocity is the Earth's
     rotation about the intermediate pole, omega x r (about 3.07 km/s): astropy's
     ``EarthLocation.get_gcrs_posvel`` in 0.15 ms instead of 2 ms, without its Earth
@@ -115,13 +116,16 @@ def satellite_gcrs_posvel(
 
 def _satellite(tt1: float, tt2: float, ut1: float, ut2: float, sat_lon_deg: float
                ) -> tuple[np.ndarray, np.ndarray]:
-    gcrs_to_cirs = erfa.c2i06a(tt1, tt2)
+    gcrs_to_cirs = erfa.c2i00b(tt1, tt2)
     gcrs_to_itrs = erfa.c2tcio(gcrs_to_cirs, erfa.era00(ut1, ut2), np.eye(3))
     lon = np.radians(sat_lon_deg)
     r = instrument.GEO_RADIUS_M
     pos = gcrs_to_itrs.T @ np.array([r * np.cos(lon), r * np.sin(lon), 0.0])
-    # the intermediate pole in GCRS is the third row of the GCRS-to-CIRS matrix
-    vel = EARTH_ROTATION_RAD_S * np.cross(gcrs_to_cirs[2], pos)
+    # omega x r about the intermediate pole (the third row of the GCRS-to-CIRS matrix),
+    # written out: np.cross's generality costs more than the rest of the function
+    (px, py, pz), (kx, ky, kz) = pos, gcrs_to_cirs[2]
+    vel = EARTH_ROTATION_RAD_S * np.array([ky * pz - kz * py, kz * px - kx * pz,
+                                           kx * py - ky * px])
     return pos, vel
 
 

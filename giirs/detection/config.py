@@ -51,7 +51,7 @@ class DetectionConfig:
         times higher is taken as that track's ripple (6.7 magnitudes fainter) and not examined.
     highpass_px : int
         Size of the box removed from the stack as residual smooth background, when the
-        background changes during the sequence (stray light).
+        background changes during the sequence (stray light): odd, a box centred on its pixel.
     line_fraction : float
         Line detector: lines whose integral reaches this fraction of the strongest are kept.
     line_min_coverage : float
@@ -88,3 +88,7 @@ class DetectionConfig:
         if unknown:
             raise ValueError(f"unknown point-source check(s) {unknown}; choose from {CHECKS}")
         object.__setattr__(self, "point_checks", checks)
+        if (isinstance(self.highpass_px, bool) or not isinstance(self.highpass_px, int)
+                or self.highpass_px < 1 or self.highpass_px % 2 != 1):
+            raise ValueError(f"highpass_px must be a positive odd integer, got "
+                             f"{self.highpass_px!r}")

@@ -9,13 +9,12 @@ ratio per pixel, and searched for peaks; a peak's sub-pixel position and its con
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
 
 from giirs.fusion import comoving_stack
 from giirs.robust import mad_sigma
 
-__all__ = ["BINOMIAL", "CORE_HALF_PX", "RING_HALF_PX", "normalised_stack", "stack_peaks",
-           "refine_peak", "concentration"]
+__all__ = ["BINOMIAL", "CORE_HALF_PX", "RING_HALF_PX", "box_mean", "normalised_stack",
+           "stack_peaks", "refine_peak", "concentration"]
 
 #: The stack's smoothing kernel along each axis: (1/4, 1/2, 1/4) matches the spot of a 0.3 px
 #: PSF smeared by the drift and spread by the stack's rounded shifts.
@@ -61,6 +60,42 @@ def binomial_smooth(image: np.ndarray, axis: int) -> np.ndarray:
     return result
 
 
+def box_mean(image: np.ndarray, size: int) -> np.ndarray:
+    """The mean of every ``size`` x ``size`` box of ``image`` (``size`` odd), edges replicated.
+
+    The same as ``ndimage.uniform_filter(image, size, mode="nearest")`` to float32 rounding,
+    in about 60 % of its time: each axis's running sum is built from sums over 1, 2, 4, 8 ...
+    neighbours (a handful of whole-array additions) instead of scipy's loop line by line in
+    float64 (the detector's high-pass under stray light).
+    """
+    if size % 2 != 1:
+        raise ValueError(f"box size must be odd, got {size}")
+    out = _box_sum(_box_sum(image, size, 0), size, 1)
+    out *= np.float32(1.0 / size**2)
+    return out
+
+
+def _box_sum(image: np.ndarray, size: int, axis: int) -> np.ndarray:
+    """Sum of ``size`` neighbours along ``axis`` (centred, edges replicated), a new array."""
+    half = size // 2
+    a = np.moveaxis(image, axis, 0)
+    n = a.shape[0]
+    padded = np.concatenate([np.repeat(a[:1], half, 0), a, np.repeat(a[-1:], half, 0)])
+    # ``run`` holds the sums of ``width`` neighbours (width 1, 2, 4 ...); the binary digits of
+    # ``size`` pick which of them make up the box, side by side from ``start``
+    run, width, start, total, left = padded, 1, 0, None, size
+    while left:
+        if left & 1:
+            part = run[start : start + n]
+            total = part.copy() if total is None else np.add(total, part, out=total)
+            start += width
+        left >>= 1
+        if left:
+            run = run[:-width] + run[width:]
+            width *= 2
+    return np.moveaxis(total, 0, axis)
+
+
 def normalised_stack(
     frames: np.ndarray, times: np.ndarray, velocity: float, t_ref: float, highpass: int | None,
     pad: int = 0, min_coverage: int = 1, pixel_sigma: float = 0.0, peak: float | None = None,
@@ -94,7 +129,7 @@ def normalised_stack(
                                      pad=pad, peak=peak)
     if highpass:
         # Only a background that changes in time survives the Eq. 1 subtraction, and smoothly.
-        stack -= ndimage.uniform_filter(stack, highpass, mode="nearest")
+        stack -= box_mean(stack, highpass)
     along_x = binomial_smooth(stack, 0)
     smooth = binomial_smooth(along_x, 1)
     full = np.nonzero(coverage == frames.shape[0])[0]

@@ -145,10 +145,29 @@ def hypotheses(
     the detection; the offset is refined on all one-to-one matches within the tolerance. Of
     hypotheses with the same matches the best-scoring is kept.
     """
-    tol = cfg.match_tol_px
     ox = x[:, None] - field.x[None, :]
     oy = y[:, None] - field.y[None, :]
-    ok = np.hypot(ox, oy) <= cfg.max_pointing_error_px + tol
+    ok = np.hypot(ox, oy) <= cfg.max_pointing_error_px + cfg.match_tol_px
+    if x.size == 1:
+        return _one_detection(x, y, m_meas, field, cfg, ox[0], oy[0], ok[0])
+    return _matched(x, y, m_meas, field, cfg, ox, oy, ok)
+
+
+def _one_detection(x, y, m_meas, field, cfg, ox, oy, ok) -> list[Hypothesis]:
+    """:func:`hypotheses` of one detection (most sequences), without assignments: the offset
+    that puts candidate k on it matches it to k (at distance 0, no other candidate nearer),
+    and refining on that one match leaves the offset as it is; so each candidate in range
+    is one interpretation, the one :func:`_matched` finds (``tests/test_recognition.py``)."""
+    found = [Hypothesis(((0, int(k)),), (float(ox[k]), float(oy[k])),
+                        score([(0, int(k))], np.array([ox[k], oy[k]]), x, y, m_meas, field,
+                              cfg))
+             for k in np.flatnonzero(ok)]
+    return sorted(found, key=lambda h: -h.score)
+
+
+def _matched(x, y, m_meas, field, cfg, ox, oy, ok) -> list[Hypothesis]:
+    """:func:`hypotheses` by one-to-one matching from every pair's offset."""
+    tol = cfg.match_tol_px
     best: dict[tuple[tuple[int, int], ...], Hypothesis] = {}
     for j, k in zip(*np.nonzero(ok), strict=True):
         offset = np.array([ox[j, k], oy[j, k]])
