@@ -52,10 +52,18 @@ def test_grid_and_registration():
     assert REGISTRY["psf-mismatch"] == "giirs.reproduce.psf_mismatch"
     assert load("psf-mismatch") is pm.run
     full = pm.cases(full=True)
-    assert len(full) == len(pm.TRUE_PSFS) * 3 * 4 * pm.FULL_PHASES
+    extra = 3 * 4 * (pm.EXACT_PHASES_FULL - pm.FULL_PHASES)  # the exact PSF's further phases
+    assert len(full) == len(pm.TRUE_PSFS) * 3 * 4 * pm.FULL_PHASES + extra
     assert {c.psf for c in full} == {p.spec for p in pm.TRUE_PSFS}
     assert len({(c.psf, c.magnitude, c.sigma_n, c.y_frac) for c in full}) == len(full)
-    assert len({c.index for c in full}) == len(full) // len(pm.TRUE_PSFS)  # shared by PSFs
+    others = [c for c in full if c.psf != pm.EXACT_PSF]
+    exact = [c for c in full if c.psf == pm.EXACT_PSF]
+    assert len(exact) == 3 * 4 * pm.EXACT_PHASES_FULL
+    # every other PSF shares its cases' draws (index: the noise; y phase) with the others,
+    # and the exact PSF has them all among its own
+    shared = {(c.index, c.y_frac) for c in others}
+    assert len(shared) == len(others) // (len(pm.TRUE_PSFS) - 1)
+    assert shared < {(c.index, c.y_frac) for c in exact}
     assert set(pm.CIRCULAR) == {p.spec for p in pm.TRUE_PSFS} - {EllipticalPsf().spec}
     assert MoffatPsf(0.69, 3.0).spec in pm.CIRCULAR
 

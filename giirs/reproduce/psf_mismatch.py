@@ -72,6 +72,12 @@ FULL_PHASES = 12
 SMALL_MAGNITUDES: tuple[float, ...] = (4.0, 5.5)
 SMALL_SIGMAS: tuple[float, ...] = (0.0, 2.0, 6.0)
 SMALL_PHASES = 1
+#: The exact 0.3 px Gaussian gets this many y phases with --full, the others' among them: its
+#: goal (<= 1.1x the bound) has a 10 % margin, less than the sampling error of a cell of 12
+#: sequences (~20 %), and 60 a cell bring that of the mean over its 9 cells to ~3 %.
+EXACT_PHASES_FULL = 60
+#: The exact PSF (the fit's default model), whose cells get the extra phases.
+EXACT_PSF = GaussianPsf(0.30).spec
 #: The calibration of a PSF is built from these magnitudes and noise levels, so many y
 #: phases per (M, sigma_n) with --full (fewer by default), on seeds of their own.
 CALIBRATION_MAGNITUDES: tuple[float, ...] = (4.0, 5.5)
@@ -79,7 +85,7 @@ CALIBRATION_SIGMAS: tuple[float, ...] = (2.0,)
 CALIBRATION_PHASES_FULL, CALIBRATION_PHASES_SMALL = 12, 6
 #: Second seed words: the evaluated cases, their y phases and the calibration sequences draw
 #: from streams of their own.
-CASE_STREAM, PHASE_STREAM, CALIBRATION_STREAM = 1101, 1102, 1103
+CASE_STREAM, PHASE_STREAM, CALIBRATION_STREAM, EXACT_PHASE_STREAM = 1101, 1102, 1103, 1104
 #: Version of :class:`MismatchRecord` data (part of the cache's identity).
 RECORD_VERSION = 1
 
@@ -103,23 +109,32 @@ class MismatchCase:
 
 def cases(full: bool = False, seed: int = 0, *, psfs: Sequence[PsfFamily] = TRUE_PSFS,
           magnitudes: Sequence[float] | None = None, sigmas: Sequence[float] | None = None,
-          phases: int | None = None) -> list[MismatchCase]:
+          phases: int | None = None, exact_phases: int | None = None) -> list[MismatchCase]:
     """The grid: every PSF x magnitude x sigma_n with ``phases`` random initial y phases.
 
     The phases are the same for every PSF and noise level of a magnitude, and the noise of a
     (magnitude, sigma_n, phase) the same for every PSF (its index is a hash of the three), so
     that the PSFs compare on the same draws and a subset of the grid renders the same cases.
+    The exact 0.3 px Gaussian (:data:`EXACT_PSF`) has ``exact_phases`` phases (default
+    :data:`EXACT_PHASES_FULL` with ``full``, else ``phases``): the shared ones and more,
+    drawn from the other values on a stream of their own.
     """
     magnitudes = magnitudes or (FULL_MAGNITUDES if full else SMALL_MAGNITUDES)
     sigmas = sigmas or (FULL_SIGMAS if full else SMALL_SIGMAS)
     phases = phases or (FULL_PHASES if full else SMALL_PHASES)
+    exact_phases = max(exact_phases or (EXACT_PHASES_FULL if full else phases), phases)
+    if exact_phases > 100:
+        raise ValueError(f"at most 100 y phases (steps of 0.01 px), got {exact_phases}")
     rng = np.random.default_rng([seed, PHASE_STREAM])
-    fracs = {m: np.round(np.sort(rng.choice(100, phases, replace=False)) / 100.0, 2)
+    shared = {m: np.sort(rng.choice(100, phases, replace=False)) for m in magnitudes}
+    extra_rng = np.random.default_rng([seed, EXACT_PHASE_STREAM])
+    exact = {m: np.sort(np.r_[shared[m], extra_rng.choice(np.setdiff1d(np.arange(100), shared[m]),
+                                                          exact_phases - phases, replace=False)])
              for m in magnitudes}
     out = []
     for p in psfs:
         for m in magnitudes:
-            for y in fracs[m]:
+            for y in np.round((exact if p.spec == EXACT_PSF else shared)[m] / 100.0, 2):
                 for s in sigmas:
                     index = zlib.crc32(f"{m:g}/{s:g}/{y:.2f}".encode()) % 1_000_000_007
                     out.append(MismatchCase(index, p.spec, float(m), float(s), float(y), seed))
@@ -315,8 +330,8 @@ def run(*, full: bool = False, seed: int = 0, out_dir: Path | None = None,
     Parameters
     ----------
     full : bool
-        The whole grid (8 PSFs x 3 magnitudes x 4 noise levels x 12 y phases); by default
-        1 phase at M = 4, 5.5 and sigma_n = 0, 2, 6.
+        The whole grid (8 PSFs x 3 magnitudes x 4 noise levels x 12 y phases, 60 for the
+        exact 0.3 px Gaussian); by default 1 phase at M = 4, 5.5 and sigma_n = 0, 2, 6.
     seed : int
         Base seed of the cases, phases and calibration sequences.
     out_dir : Path, optional
@@ -326,7 +341,8 @@ def run(*, full: bool = False, seed: int = 0, out_dir: Path | None = None,
     workers : int, optional
         Processes (default: 2 for >= 200 cases).
     **grid
-        Options of :func:`cases` (``psfs``, ``magnitudes``, ``sigmas``, ``phases``) and
+        Options of :func:`cases` (``psfs``, ``magnitudes``, ``sigmas``, ``phases``,
+        ``exact_phases``) and
         ``methods`` (default: :func:`available_methods`).
     """
     from giirs.reproduce import psf_mismatch_table as tables
