@@ -217,7 +217,9 @@ def read_cube(path: str | Path, hdul: Any, index: int,
     ValueError
         A compressed image whose data is cut short.
     """
-    info = hdul.fileinfo(index)
+    # The HDU's own fileinfo: the HDUList's adds a "resized" flag by writing out every header
+    # (~0.5 ms a file), which a file opened to be read does not need.
+    info = hdul[index].fileinfo() or hdul.fileinfo(index)
     if info is None or getattr(info.get("file"), "compression", None):
         return None  # gzipped or in memory: astropy decompresses the whole file anyway
     header = hdul[index].header

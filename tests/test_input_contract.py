@@ -153,8 +153,8 @@ def write_unparsable_card(path: Path, template: Path) -> Path:
 
 def test_an_unparsable_fits_card_is_named(tmp_path, fits_template):
     path = write_unparsable_card(tmp_path / "card.fits", fits_template)
-    # astropy gives the card's value as its text, which the contract then refuses
-    _assert_names(path, "FRAMERAT", "must be a number, got '3.0.0x' (str)")
+    # astropy refuses to parse the card's value when it is read
+    _assert_names(path, "FRAMERAT", "a header card cannot be parsed")
 
 
 def test_the_good_file_and_its_edge_values_are_read(tmp_path, fits_template):
