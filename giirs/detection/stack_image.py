@@ -64,7 +64,7 @@ def box_mean(image: np.ndarray, size: int) -> np.ndarray:
     """The mean of every ``size`` x ``size`` box of ``image`` (``size`` odd), edges replicated.
 
     The same as ``ndimage.uniform_filter(image, size, mode="nearest")`` to float32 rounding,
-    in about 60 % of its time: each axis's running sum is built from sums over 1, 2, 4, 8 ...
+    in two thirds of its time: each axis's running sum is built from sums over 1, 2, 4, 8 ...
     neighbours (a handful of whole-array additions) instead of scipy's loop line by line in
     float64 (the detector's high-pass under stray light).
     """

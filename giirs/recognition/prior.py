@@ -153,11 +153,14 @@ def hypotheses(
     return _matched(x, y, m_meas, field, cfg, ox, oy, ok)
 
 
-def _one_detection(x, y, m_meas, field, cfg, ox, oy, ok) -> list[Hypothesis]:
-    """:func:`hypotheses` of one detection (most sequences), without assignments: the offset
-    that puts candidate k on it matches it to k (at distance 0, no other candidate nearer),
-    and refining on that one match leaves the offset as it is; so each candidate in range
-    is one interpretation, the one :func:`_matched` finds (``tests/test_recognition.py``)."""
+def _one_detection(x: np.ndarray, y: np.ndarray, m_meas: np.ndarray, field: FieldPrediction,
+                   cfg: RecognitionConfig, ox: np.ndarray, oy: np.ndarray, ok: np.ndarray
+                   ) -> list[Hypothesis]:
+    """:func:`hypotheses` of one detection (most sequences; ``ox``, ``oy``, ``ok``: its row of
+    the pair offsets), without assignments: the offset that puts candidate k on it matches it
+    to k (at distance 0, no other candidate nearer), and refining on that one match leaves
+    the offset as it is; so each candidate in range is one interpretation, the one
+    :func:`_matched` finds (``tests/test_recognition.py``)."""
     found = [Hypothesis(((0, int(k)),), (float(ox[k]), float(oy[k])),
                         score([(0, int(k))], np.array([ox[k], oy[k]]), x, y, m_meas, field,
                               cfg))
@@ -165,8 +168,11 @@ def _one_detection(x, y, m_meas, field, cfg, ox, oy, ok) -> list[Hypothesis]:
     return sorted(found, key=lambda h: -h.score)
 
 
-def _matched(x, y, m_meas, field, cfg, ox, oy, ok) -> list[Hypothesis]:
-    """:func:`hypotheses` by one-to-one matching from every pair's offset."""
+def _matched(x: np.ndarray, y: np.ndarray, m_meas: np.ndarray, field: FieldPrediction,
+             cfg: RecognitionConfig, ox: np.ndarray, oy: np.ndarray, ok: np.ndarray
+             ) -> list[Hypothesis]:
+    """:func:`hypotheses` by one-to-one matching from every pair's offset (``ox``, ``oy``: the
+    offsets of every (detection, candidate) pair; ``ok``: those within range)."""
     tol = cfg.match_tol_px
     best: dict[tuple[tuple[int, int], ...], Hypothesis] = {}
     for j, k in zip(*np.nonzero(ok), strict=True):
