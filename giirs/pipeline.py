@@ -316,6 +316,7 @@ def _run(sequence: Sequence, config: PipelineConfig, recorder: Recorder) -> Sequ
                 "saturated_fraction": saturated, "expected_velocity": velocity})
 
     denoised = unclipped = segmented = None
+    changing_sky: bool | None = None  # sky_level_varies, once the stack detector has asked
     if rec or config.detector == "line":
         if config.noise_mask == "eq4":
             masks = exclusion_masks(frames, n_s)
@@ -335,9 +336,12 @@ def _run(sequence: Sequence, config: PipelineConfig, recorder: Recorder) -> Sequ
                          f"{np.min(thresholds):.1f} .. {np.max(thresholds):.1f} counts")
 
     if config.detector == "stack":
+        # (asked once: the target check below wants it too when the target is missing)
+        changing_sky = sky_level_varies(frames, sigma)
         candidates, stack = detect_stack(frames, times, velocity=velocity, n_s=n_s,
                                          noise_sigma=sigma, saturation=config.saturation,
-                                         peak=peak, config=config.detection)
+                                         local_background=changing_sky, peak=peak,
+                                         config=config.detection)
         if rec:
             recorder.stage("stack", stack=stack)
     else:
@@ -413,7 +417,8 @@ def _run(sequence: Sequence, config: PipelineConfig, recorder: Recorder) -> Sequ
         "expected_velocity": velocity,
     }
     status, reason, target = _select_target(sequence, stars, config, recorder, extra)
-    if status != "ok" and sequence.target_xy is not None and sky_level_varies(frames, sigma):
+    if status != "ok" and sequence.target_xy is not None and (
+            changing_sky if changing_sky is not None else sky_level_varies(frames, sigma)):
         # No target under a changing sky: say so when stray light covers where it should be.
         x_t = sequence.target_xy[0] + velocity * (times - times[0])
         why = target_obscured(frames, x_t, np.full_like(x_t, sequence.target_xy[1]), sigma,
