@@ -87,16 +87,23 @@ def test_noise_ratio_map_is_the_block_median_of_the_frame_differences(day_frames
 
 @pytest.mark.parametrize("case", ["day", "not a multiple of 16", "float32"])
 @pytest.mark.parametrize("pad", [0, 7, 40])
-def test_division_by_the_noise_map_equals_dividing_by_its_rows(day_frames, case, pad):
+@pytest.mark.parametrize("n_pixels", [5, 4000])  # a few blocks measured alone; the whole map
+@pytest.mark.parametrize("kept", [False, True])  # the map made already, or not
+def test_noise_ratio_at_pixels_is_the_map_there(day_frames, case, pad, n_pixels, kept):
     frames = edge_cases(day_frames[0])[case]
     sky_map._LAST.clear()
     n_x, n_y = frames.shape[1:]
-    image = np.random.default_rng(pad).normal(0, 10, (n_x + 2 * pad, n_y)).astype(np.float32)
-    rows = np.clip(np.arange(image.shape[0]) - pad, 0, n_x - 1)
-    expected = image / sky_map.noise_ratio_map(frames, SIGMA)[rows]
-    out = sky_map.divide_by_noise_ratio(image, frames, SIGMA, pad)
-    assert out is image
-    np.testing.assert_array_equal(out, expected)
+    rng = np.random.default_rng(pad + n_pixels)
+    rows = rng.integers(0, n_x + 2 * pad, n_pixels)
+    cols = rng.integers(0, n_y, n_pixels)
+    expected = sky_map.noise_ratio_map(frames, SIGMA)[np.clip(rows - pad, 0, n_x - 1), cols]
+    if not kept:
+        sky_map._LAST.clear()
+    got = sky_map.noise_ratio_at(frames, SIGMA, rows, cols, pad)
+    assert got.dtype == np.float32
+    np.testing.assert_array_equal(got, expected)
+    # asked for a few blocks, it measures those alone and keeps no map
+    assert ("noise" in sky_map._LAST) == (kept or n_pixels > 100)
 
 
 def reference_stack(frames: np.ndarray, times: np.ndarray, velocity: float, pad: int):

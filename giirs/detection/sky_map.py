@@ -13,7 +13,10 @@ the sky changes during the sequence (``sky_level_varies``), fix that:
     :data:`NOISE_BLOCK_PX`, never below 1): the stack's SNR is divided by it.
 
 Both are kept for the last cube they were made for (the detector and the target check of
-one sequence share them).
+one sequence share them). The detector needs the noise map only where its candidates are
+(:func:`noise_ratio_at`): dividing by a ratio of at least 1 only lowers the SNR, so the pixels
+above the threshold after the division are among those above it before, and only their
+blocks are measured (the whole map when many are asked for).
 :func:`saturation_guard`
     The pixels within :data:`GUARD_PX` of an extended saturated structure (a connected
     saturated area wider across the drift than a star's, :data:`STAR_SATURATED_WIDTH_PX`):
@@ -29,7 +32,7 @@ from giirs.geometry import pixel_index
 from giirs.robust import row_medians
 
 __all__ = ["NOISE_BLOCK_PX", "GUARD_PX", "STAR_SATURATED_WIDTH_PX", "OBSCURED_NOISE_RATIO",
-           "DARK_PERCENTILE", "noise_ratio_map", "noise_ratio_blocks", "divide_by_noise_ratio",
+           "DARK_PERCENTILE", "noise_ratio_map", "noise_ratio_blocks", "noise_ratio_at",
            "dark_sky_sigma", "saturated_per_frame", "saturation_guard", "target_obscured"]
 
 #: Side of the blocks of the noise map, pixels: the glow changes over tens of pixels.
@@ -44,6 +47,10 @@ GUARD_PX = 8
 #: PSF); a saturated area wider than this is extended light.
 STAR_SATURATED_WIDTH_PX = 3
 
+
+#: :func:`noise_ratio_at` measures the blocks it needs one by one up to this share of the
+#: map's blocks, and beyond it the whole map in one vectorised pass (cheaper per block).
+LAZY_BLOCK_SHARE = 0.25
 
 _LAST: dict[str, tuple] = {}
 
@@ -87,34 +94,32 @@ def noise_ratio_blocks(frames: np.ndarray, pixel_sigma: float) -> np.ndarray:
                        lambda: _noise_ratio_map(frames, pixel_sigma))[0]
 
 
-def divide_by_noise_ratio(image: np.ndarray, frames: np.ndarray, pixel_sigma: float,
-                          row_offset: int = 0) -> np.ndarray:
-    """``image`` divided in place by :func:`noise_ratio_map`, its row r by the map's row
-    r - ``row_offset`` (clipped to the detector: a padded stack's extra rows take the edge's).
+def noise_ratio_at(frames: np.ndarray, pixel_sigma: float, rows: np.ndarray, cols: np.ndarray,
+                   row_offset: int = 0) -> np.ndarray:
+    """:func:`noise_ratio_map` at the pixels (``rows`` - ``row_offset``, ``cols``), rows clipped
+    to the detector: a padded stack's extra rows (``row_offset`` of them before the detector's)
+    take the edge's.
 
-    The same numbers as ``image /= noise_ratio_map(...)[rows]``, one band of a block's rows
-    at a time: no full-size map and no gathered copy of it.
-
-    Parameters
-    ----------
-    image : ndarray, shape (R, N_y), float32
-    frames : ndarray, shape (C, N_x, N_y)
-    pixel_sigma : float
-    row_offset : int
+    Only the blocks of those pixels are measured, unless the whole map is kept already or more
+    than :data:`LAZY_BLOCK_SHARE` of its blocks are asked for; either way the numbers are the
+    map's.
 
     Returns
     -------
-    ndarray
-        ``image``.
+    ndarray of float32, shape of ``rows``
     """
-    ratio = noise_ratio_blocks(frames, pixel_sigma)
-    nbx, nby = ratio.shape
-    by_column = ratio[:, _block_of(np.arange(image.shape[1]), nby)]  # (nbx, N_y), small
-    for b in range(nbx):
-        lo = 0 if b == 0 else row_offset + b * NOISE_BLOCK_PX
-        hi = image.shape[0] if b == nbx - 1 else row_offset + (b + 1) * NOISE_BLOCK_PX
-        image[lo:hi] /= by_column[b]
-    return image
+    nbx, nby = _block_counts(frames)
+    bi = np.clip((np.asarray(rows) - row_offset) // NOISE_BLOCK_PX, 0, nbx - 1)
+    bj = _block_of(np.asarray(cols), nby)
+    last = _LAST.get("noise")
+    if last is not None and last[0] is frames and last[1] == pixel_sigma:
+        return last[2][0][bi, bj]
+    wanted, where = np.unique(bi * nby + bj, return_inverse=True)
+    if wanted.size > LAZY_BLOCK_SHARE * nbx * nby:
+        return noise_ratio_blocks(frames, pixel_sigma)[bi, bj]
+    sigma = _block_sigmas(_sample_blocks(frames)[wanted // nby, wanted % nby],
+                          frames.dtype.kind in "iu" and frames.dtype.itemsize <= 2)
+    return _ratio(sigma, pixel_sigma)[where.reshape(bi.shape)]
 
 
 def dark_sky_sigma(frames: np.ndarray, pixel_sigma: float) -> float:
@@ -133,17 +138,26 @@ def _block_of(index: np.ndarray, n_blocks: int) -> np.ndarray:
     return np.minimum(index // NOISE_BLOCK_PX, n_blocks - 1)
 
 
-def _noise_ratio_map(frames: np.ndarray, pixel_sigma: float) -> tuple[np.ndarray, np.ndarray]:
-    """(ratio per block, float32; the noise per block, counts)."""
+def _block_counts(frames: np.ndarray) -> tuple[int, int]:
+    """Number of whole blocks of the noise map along x and y (at least 1 each)."""
     b = NOISE_BLOCK_PX // _SAMPLE
-    nbx = max(-(-frames.shape[1] // _SAMPLE) // b, 1)
-    nby = max(-(-frames.shape[2] // _SAMPLE) // b, 1)
+    return (max(-(-frames.shape[1] // _SAMPLE) // b, 1),
+            max(-(-frames.shape[2] // _SAMPLE) // b, 1))
+
+
+def _sample_blocks(frames: np.ndarray) -> np.ndarray:
+    """The sampled pixels of every block: a view (block row, block column, frame, row,
+    column), each block's samples together (whole blocks only)."""
+    b = NOISE_BLOCK_PX // _SAMPLE
+    nbx, nby = _block_counts(frames)
     sub = frames[::_FRAME_STEP, : nbx * NOISE_BLOCK_PX : _SAMPLE,
-                 : nby * NOISE_BLOCK_PX : _SAMPLE]  # whole blocks only
-    m = sub.shape[0] - 1
-    # (block row, block column, frame, row, column): a view, each block's samples together
-    blocks = sub.reshape(m + 1, nbx, b, nby, b).transpose(1, 3, 0, 2, 4)
-    exact = frames.dtype.kind in "iu" and frames.dtype.itemsize <= 2
+                 : nby * NOISE_BLOCK_PX : _SAMPLE]
+    return sub.reshape(sub.shape[0], nbx, b, nby, b).transpose(1, 3, 0, 2, 4)
+
+
+def _block_sigmas(blocks: np.ndarray, exact: bool) -> np.ndarray:
+    """The temporal noise of blocks of samples (..., frame, row, column), counts."""
+    m = blocks.shape[-3] - 1
     # frame differences: the fixed pattern cancels, and the sky's steady growth is their mean
     # per pixel; |difference of two frames| has median 0.6745 sqrt(2) sigma.
     if exact:
@@ -151,17 +165,29 @@ def _noise_ratio_map(frames: np.ndarray, pixel_sigma: float) -> tuple[np.ndarray
         # mean, |m d - sum d| (the sum telescopes to last - first), is an exact integer, and
         # np.partition is quicker on int32 than on float32 (docs/performance.md). Written in block
         # order straight away: one array, no float32 copy of the samples.
-        dev = np.subtract(blocks[:, :, 1:], blocks[:, :, :-1], dtype=np.int32)
+        dev = np.subtract(blocks[..., 1:, :, :], blocks[..., :-1, :, :], dtype=np.int32)
         dev *= m
-        dev -= np.subtract(blocks[:, :, -1], blocks[:, :, 0], dtype=np.int32)[:, :, None]
+        dev -= np.subtract(blocks[..., -1, :, :], blocks[..., 0, :, :],
+                           dtype=np.int32)[..., None, :, :]
     else:
-        dev = np.diff(blocks.astype(np.float32), axis=2)
-        dev -= dev.mean(axis=2, keepdims=True)
+        dev = np.diff(blocks.astype(np.float32), axis=-3)
+        dev -= dev.mean(axis=-3, keepdims=True)
     np.abs(dev, out=dev)
-    median = row_medians(dev.reshape(nbx * nby, -1), overwrite=True).reshape(nbx, nby)
-    sigma = (median / m if exact else median) / (0.6745 * np.sqrt(2.0))
-    ratio = np.maximum(sigma / max(pixel_sigma, 1e-6), 1.0).astype(np.float32)
-    return ratio, sigma
+    lead = dev.shape[:-3]
+    median = row_medians(dev.reshape(int(np.prod(lead)), -1), overwrite=True).reshape(lead)
+    return (median / m if exact else median) / (0.6745 * np.sqrt(2.0))
+
+
+def _ratio(sigma: np.ndarray, pixel_sigma: float) -> np.ndarray:
+    """The noise over the frame's typical noise, at least 1, float32."""
+    return np.maximum(sigma / max(pixel_sigma, 1e-6), 1.0).astype(np.float32)
+
+
+def _noise_ratio_map(frames: np.ndarray, pixel_sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """(ratio per block, float32; the noise per block, counts)."""
+    sigma = _block_sigmas(_sample_blocks(frames),
+                          frames.dtype.kind in "iu" and frames.dtype.itemsize <= 2)
+    return _ratio(sigma, pixel_sigma), sigma
 
 
 def saturated_per_frame(frames: np.ndarray, saturation: float,

@@ -26,8 +26,13 @@ from giirs.detection.frame_checks import (
     track_evidence,
 )
 from giirs.detection.point_source import check_point_source
-from giirs.detection.sky_map import divide_by_noise_ratio, saturation_guard
-from giirs.detection.stack_image import concentration, normalised_stack, stack_peaks
+from giirs.detection.sky_map import noise_ratio_at, saturation_guard
+from giirs.detection.stack_image import (
+    concentration,
+    local_maxima,
+    normalised_stack,
+    strongest_peaks,
+)
 from giirs.geometry import pixel_index
 from giirs.noise import exclusion_counts
 from giirs.noise_stats import estimate_pixel_noise, sky_level_varies
@@ -117,15 +122,19 @@ def detect_stack(
                                             pad=pad, min_coverage=coverage,
                                             pixel_sigma=max(sigma_pix, instrument.ROUNDING_SIGMA),
                                             peak=peak)
+    xs, ys = local_maxima(norm, along_x, config.candidate_sigma)
+    values = norm[xs, ys]
     if local_background and config.sky_maps:
         # Under a changing sky: the SNR against the local noise, none next to saturated
-        # structures (giirs.detection.sky_map), so that the candidates go to the dark sky.
-        divide_by_noise_ratio(norm, frames, max(sigma_pix, instrument.ROUNDING_SIGMA), pad)
+        # structures (giirs.detection.sky_map), so that the candidates go to the dark sky. The
+        # noise map (>= 1) only lowers the SNR: it is needed at these pixels only.
+        values /= noise_ratio_at(frames, max(sigma_pix, instrument.ROUNDING_SIGMA), xs, ys, pad)
         guard = None if saturation is None else saturation_guard(frames, saturation, peak)
         if guard is not None:
-            norm[guard[np.clip(np.arange(norm.shape[0]) - pad, 0, shape[0] - 1)]] = 0.0
-    peaks = stack_peaks(norm, along_x, config.candidate_sigma, config.max_candidates,
-                        config.min_separation_px)
+            values[guard[np.clip(xs - pad, 0, shape[0] - 1), ys]] = 0.0
+    flat = xs * norm.shape[1] + ys  # (ascending: local_maxima's row-major order)
+    peaks = strongest_peaks(xs, ys, values, config.candidate_sigma, config.max_candidates,
+                            config.min_separation_px)
     counts = exclusion_counts(frames.shape[0], n_s)
     # binomial-weighted 3 x 3 flux (sum w^2 = 0.1406) of pixels with the Eq. 4 mask noise; a
     # background plane fitted to the 40 ring pixels adds about its value at the centre (1/40).
@@ -146,7 +155,7 @@ def detect_stack(
     accepted_peak: list[float] = []
     for (i, j), track in zip(peaks, tracks, strict=True):
         x_ref, y_ref, x_pred, vis = track.x_ref, track.y_ref, track.x_pred, track.vis
-        score = float(norm[i, j])
+        score = float(values[np.searchsorted(flat, i * norm.shape[1] + j)])
         base = dict(x0=float(x_pred[0]), y0=y_ref, x1=float(x_pred[-1]), y1=y_ref,
                     x_ref=x_ref, y_ref=y_ref, t_ref=t_ref, velocity=velocity,
                     n_visible=int(vis.sum()), detector="stack", score=score)

@@ -14,7 +14,7 @@ from giirs.fusion import comoving_stack
 from giirs.robust import mad_sigma
 
 __all__ = ["BINOMIAL", "CORE_HALF_PX", "RING_HALF_PX", "box_mean", "normalised_stack",
-           "stack_peaks", "refine_peak", "concentration"]
+           "stack_peaks", "local_maxima", "strongest_peaks", "refine_peak", "concentration"]
 
 #: The stack's smoothing kernel along each axis: (1/4, 1/2, 1/4) matches the spot of a 0.3 px
 #: PSF smeared by the drift and spread by the stack's rounded shifts.
@@ -150,6 +150,8 @@ def stack_peaks(norm: np.ndarray, along_x: np.ndarray, threshold: float, limit: 
     The threshold uses the fully smoothed, normalised stack (the matched filter); the local
     maxima are taken before the smoothing along y, which would merge a star 2.5 px from a
     brighter one into its shoulder (a 0.3 px PSF has no width in y to smooth over).
+    :func:`local_maxima` then :func:`strongest_peaks` (the detector divides the values by the
+    noise map in between).
 
     Returns
     -------
@@ -157,18 +159,33 @@ def stack_peaks(norm: np.ndarray, along_x: np.ndarray, threshold: float, limit: 
         At most ``limit`` peaks, strongest first, none closer than ``min_sep`` pixels to a
         stronger one.
     """
+    xs, ys = local_maxima(norm, along_x, threshold)
+    return strongest_peaks(xs, ys, norm[xs, ys], threshold, limit, min_sep)
+
+
+def local_maxima(norm: np.ndarray, along_x: np.ndarray, threshold: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns (row-major order) of the pixels at or above ``threshold`` in ``norm``
+    that are maxima of ``along_x`` over their 3 x 3 neighbourhood (edges replicated)."""
     # flatnonzero + divmod: far cheaper than a 2-D np.nonzero on a mostly empty image
     xs, ys = np.divmod(np.flatnonzero(norm >= threshold), norm.shape[1])
     if xs.size == 0:
-        return []
-    # Local maxima of along_x over the 3 x 3 neighbourhood (edges replicated), tested on the
-    # pixels above the threshold only.
+        return xs, ys
+    # tested on the pixels above the threshold only
     n_x, n_y = along_x.shape
     neighbours = along_x[np.minimum(np.maximum(xs[:, None] + _DI, 0), n_x - 1),
                          np.minimum(np.maximum(ys[:, None] + _DJ, 0), n_y - 1)]
     local_max = along_x[xs, ys] >= neighbours.max(axis=1)
-    xs, ys = xs[local_max], ys[local_max]
-    order = np.argsort(norm[xs, ys])[::-1]
+    return xs[local_max], ys[local_max]
+
+
+def strongest_peaks(xs: np.ndarray, ys: np.ndarray, values: np.ndarray, threshold: float,
+                    limit: int, min_sep: float) -> list[tuple[int, int]]:
+    """The pixels (xs, ys) whose ``values`` reach ``threshold``, strongest first, each at
+    least ``min_sep`` pixels from every stronger one taken, at most ``limit`` of them."""
+    keep = values >= threshold
+    xs, ys, values = xs[keep], ys[keep], values[keep]
+    order = np.argsort(values)[::-1]
     peaks: list[tuple[int, int]] = []
     for k in order:
         i, j = int(xs[k]), int(ys[k])
