@@ -7,7 +7,7 @@ detector, COM + LSF of the tracks, the PSF fit), of the whole pipeline (default 
 configurations) and of one plain pass over the cube (``frames.sum()``), this one and the
 default pipeline taking turns in the same run, and the PSF-fit time per star.
 The pipeline meets each call's sequence as a batch does (``process_first_sight``: the
-apparent-place context of its DATE-OBS not cached). ``frames.sum()`` is also timed back to
+apparent-place context of its DATE-OBS and the stray-light maps of its cube not cached). ``frames.sum()`` is also timed back to
 back ("repeated", the cube staying in cache).
 "COM + LSF" is measured from scratch; in the pipeline the stack detector's checks hand their
 Eq. 4 region and centres of mass on. Goals printed beside: default pipeline <= 10 ms median
@@ -35,6 +35,7 @@ import numpy as np  # noqa: E402
 from giirs import instrument  # noqa: E402
 from giirs.catalog.apparent import _context  # noqa: E402
 from giirs.detection import DetectionConfig, detect_lines, detect_stack  # noqa: E402
+from giirs.detection.sky_map import forget_maps  # noqa: E402
 from giirs.fit import PsfFitConfig, fit_track_psf  # noqa: E402
 from giirs.fusion import fuse  # noqa: E402
 from giirs.noise import exclusion_masks, remove_fixed_noise  # noqa: E402
@@ -62,9 +63,11 @@ def pin_one_core() -> str:
 
 def process_first_sight(seq, config: PipelineConfig | None = None):
     """``process(seq)`` as a batch meets each sequence: once, so without the apparent-place
-    context of its DATE-OBS cached from an earlier call (``giirs.catalog.apparent``; 0.35 ms),
-    which timing one sequence over and over would otherwise leave out."""
+    context of its DATE-OBS cached from an earlier call (``giirs.catalog.apparent``; 0.35 ms)
+    nor the stray-light maps kept for its cube (``giirs.detection.sky_map``), which timing one
+    sequence over and over would otherwise leave out."""
     _context.cache_clear()
+    forget_maps()
     return process(seq, config)
 
 

@@ -5,7 +5,8 @@ pipeline: ``bench_pipeline.interleaved_ms``), per sequence: the day's sequences 
 paper's schedule outside local midnight (``giirs.simulate.schedule.paper_day``, calibrated
 light), those of its midnight, and a night of the glare at its strongest, G = 2
 (``glare_night``, with stars and star-free). Each call meets its sequence as a batch does, the
-apparent-place context of its DATE-OBS not cached (``bench_pipeline.process_first_sight``).
+apparent-place context of its DATE-OBS and the stray-light maps of its cube not cached
+(``bench_pipeline.process_first_sight``).
 Printed: medians of the time and of the ratio to
 the pass, and the goals (by day <= 10 x, strongest stray light <= 20 x).
 

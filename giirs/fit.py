@@ -15,6 +15,7 @@ tests of its residuals ``giirs.misfit``; the PSF width is estimated with the tra
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections import namedtuple
 
 import numpy as np
@@ -209,14 +210,14 @@ class PsfTrackFit(TrajectoryFit):
     @property
     def position_sigma(self) -> np.ndarray:
         """Standard errors of (x0, vx, y0, vy) from :attr:`covariance`."""
-        return np.sqrt(np.clip(np.diag(self.covariance), 0.0, None))
+        return np.sqrt(np.maximum(np.diag(self.covariance), 0.0))
 
     def trust_record(self) -> dict:
         """The result-record keys that say how far to trust this fit (docs/results.md):
         ``psf`` (the widths and their errors), ``position_sigma`` (standard errors of the
         trajectory, residual-scaled) and ``misfit`` (the chi-square test of the residuals)."""
-        def num(v: float) -> float | None:
-            return float(v) if np.isfinite(v) else None
+        def num(v: float) -> float | None:  # (math.isfinite: np.isfinite's ufunc call on a
+            return float(v) if math.isfinite(v) else None  # scalar costs 10 x more)
 
         err = self.position_sigma
         halo = {} if not np.isfinite(self.psf_halo[0]) else {

@@ -49,7 +49,7 @@ def noise_test(cube: np.ndarray, origin: tuple[int, int], box: tuple[int, int, i
     outside = np.ones(around.shape[1:], bool)
     outside[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] = False
     values = around[:, outside][np.flatnonzero(frames)].astype(np.float32)  # no uint wrap
-    sigma, n_values = (difference_noise(values[1:] - values[:-1], sample_step=3)
+    sigma, n_values = (difference_noise(values[1:] - values[:-1], sample_step=3, overwrite=True)
                        if values.shape[0] > 1 and values.shape[1] else (0.0, 0))
     if n_values < MIN_LOCAL_NOISE_VALUES:
         return lambda stat, dof: float(chdtrc(dof, stat))

@@ -109,10 +109,11 @@ def temporal_noise_sigma(frames: np.ndarray, pairs: int = 1) -> float:
     lo = max(n // 2 - pairs, 0)
     hi = min(lo + pairs + 1, n)
     diff = np.subtract(frames[lo + 1 : hi], frames[lo : hi - 1], dtype=np.float32)
-    return difference_noise(diff.reshape(diff.shape[0], -1))[0]
+    return difference_noise(diff.reshape(diff.shape[0], -1), overwrite=True)[0]
 
 
-def difference_noise(diff: np.ndarray, sample_step: int = 7) -> tuple[float, int]:
+def difference_noise(diff: np.ndarray, sample_step: int = 7, overwrite: bool = False
+                     ) -> tuple[float, int]:
     """Noise sigma from differences of frame pairs, and how many values it rests on.
 
     Parameters
@@ -122,6 +123,8 @@ def difference_noise(diff: np.ndarray, sample_step: int = 7) -> tuple[float, int
     sample_step : int
         The level and robust scale of each difference are taken from every ``sample_step``-th
         value.
+    overwrite : bool
+        ``diff`` (float32) may be used as the work array (the caller's own temporary: no copy).
 
     Returns
     -------
@@ -130,7 +133,8 @@ def difference_noise(diff: np.ndarray, sample_step: int = 7) -> tuple[float, int
     n : int
         The differences kept.
     """
-    diff = np.array(diff, dtype=np.float32)
+    diff = (np.asarray(diff, dtype=np.float32) if overwrite
+            else np.array(diff, dtype=np.float32))
     # the level of each difference from a sample (a changing sky), then the robust scale
     diff -= row_medians(diff[:, ::sample_step])[:, None]
     scale = max(mad_sigma(diff[:, ::sample_step]), 0.5)  # integer differences: MAD may be 0

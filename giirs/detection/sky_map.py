@@ -33,6 +33,7 @@ from giirs.robust import row_medians
 
 __all__ = ["NOISE_BLOCK_PX", "GUARD_PX", "STAR_SATURATED_WIDTH_PX", "OBSCURED_NOISE_RATIO",
            "DARK_PERCENTILE", "noise_ratio_map", "noise_ratio_blocks", "noise_ratio_at",
+           "forget_maps",
            "dark_sky_sigma", "saturated_per_frame", "saturation_guard", "target_obscured"]
 
 #: Side of the blocks of the noise map, pixels: the glow changes over tens of pixels.
@@ -53,6 +54,12 @@ STAR_SATURATED_WIDTH_PX = 3
 LAZY_BLOCK_SHARE = 0.25
 
 _LAST: dict[str, tuple] = {}
+
+
+def forget_maps() -> None:
+    """Drop the maps kept for the last cube (a benchmark that times one cube over and over
+    meets it as a batch does, once)."""
+    _LAST.clear()
 
 
 def _remembered(name: str, frames: np.ndarray, arg: float, make):
@@ -109,17 +116,19 @@ def noise_ratio_at(frames: np.ndarray, pixel_sigma: float, rows: np.ndarray, col
     ndarray of float32, shape of ``rows``
     """
     nbx, nby = _block_counts(frames)
-    bi = np.clip((np.asarray(rows) - row_offset) // NOISE_BLOCK_PX, 0, nbx - 1)
+    # (np.minimum/np.maximum: np.clip's wrapper costs more on the few pixels of a day)
+    bi = np.minimum(np.maximum((np.asarray(rows) - row_offset) // NOISE_BLOCK_PX, 0), nbx - 1)
     bj = _block_of(np.asarray(cols), nby)
     last = _LAST.get("noise")
     if last is not None and last[0] is frames and last[1] == pixel_sigma:
         return last[2][0][bi, bj]
-    wanted, where = np.unique(bi * nby + bj, return_inverse=True)
+    keys = bi * nby + bj
+    wanted = np.unique(keys)
     if wanted.size > LAZY_BLOCK_SHARE * nbx * nby:
         return noise_ratio_blocks(frames, pixel_sigma)[bi, bj]
     sigma = _block_sigmas(_sample_blocks(frames)[wanted // nby, wanted % nby],
                           frames.dtype.kind in "iu" and frames.dtype.itemsize <= 2)
-    return _ratio(sigma, pixel_sigma)[where.reshape(bi.shape)]
+    return _ratio(sigma, pixel_sigma)[np.searchsorted(wanted, keys)]
 
 
 def dark_sky_sigma(frames: np.ndarray, pixel_sigma: float) -> float:
