@@ -49,9 +49,10 @@ GUARD_PX = 8
 STAR_SATURATED_WIDTH_PX = 3
 
 
-#: :func:`noise_ratio_at` measures the blocks it needs one by one up to this share of the
-#: map's blocks, and beyond it the whole map in one vectorised pass (cheaper per block).
-LAZY_BLOCK_SHARE = 0.25
+#: :func:`noise_ratio_at` measures the blocks it needs alone up to this share of the map's
+#: blocks, beyond it the whole map (a third of the time per block, and the missing-target
+#: check of a night under glare, with its many candidates, wants the whole map anyway).
+LAZY_BLOCK_SHARE = 0.125
 
 _LAST: dict[str, tuple] = {}
 
