@@ -7,8 +7,8 @@ detector, COM + LSF of the tracks, the PSF fit), of the whole pipeline (default 
 configurations) and of one plain pass over the cube (``frames.sum()``), this one and the
 default pipeline taking turns in the same run, and the PSF-fit time per star.
 The pipeline meets each call's sequence as a batch does (``process_first_sight``: the
-apparent-place context of its DATE-OBS and the stray-light maps of its cube not cached). ``frames.sum()`` is also timed back to
-back ("repeated", the cube staying in cache).
+apparent-place context of its DATE-OBS and the stray-light maps of its cube not cached).
+``frames.sum()`` is also timed back to back ("repeated", the cube staying in cache).
 "COM + LSF" is measured from scratch; in the pipeline the stack detector's checks hand their
 Eq. 4 region and centres of mass on. Goals printed beside: default pipeline <= 10 ms median
 and <= 10 x frames.sum(); PSF fit <= 10 ms per star. Last, the default pipeline over a

@@ -1,6 +1,7 @@
 """The stack detector's fast kernels against straightforward reference computations.
 
-Each kernel (the noise map's block medians, the band-wise division by it, the co-moving
+Each kernel (the noise map's block medians, the map at the candidates' pixels alone, the
+candidates ranked on the divided SNR, the co-moving
 stack's uint16 partial sums, the in-place row medians, the NaN-skipping region bounds, the
 point-source checks' medians) is compared with the plain numpy/scipy computation it replaces,
 on a simulated day sequence under stray light and on edge cases: a frame whose size is not a
@@ -15,7 +16,13 @@ from scipy import ndimage
 
 from giirs.detection import sky_map
 from giirs.detection.point_source import flux_consistency, profile_width
-from giirs.detection.stack_image import box_mean, normalised_stack, stack_peaks
+from giirs.detection.stack_image import (
+    box_mean,
+    local_maxima,
+    normalised_stack,
+    stack_peaks,
+    strongest_peaks,
+)
 from giirs.fusion import comoving_stack, frame_shifts
 from giirs.robust import row_medians
 from giirs.simulate.schedule import paper_day_sequence
@@ -104,6 +111,28 @@ def test_noise_ratio_at_pixels_is_the_map_there(day_frames, case, pad, n_pixels,
     np.testing.assert_array_equal(got, expected)
     # asked for a few blocks, it measures those alone and keeps no map
     assert ("noise" in sky_map._LAST) == (kept or n_pixels > 100)
+
+
+@pytest.mark.parametrize("threshold", [2.5, 3.5])
+def test_candidates_from_the_map_at_their_pixels_are_those_of_the_divided_image(day_frames,
+                                                                                threshold):
+    """Ranking the thresholded local maxima on their values over the map at their pixels
+    gives the peaks of the whole SNR image divided by the map: the map (>= 1) only lowers the
+    SNR, so no pixel under the threshold before the division reaches it after."""
+    frames, times = day_frames
+    pad = 9
+    _, norm, along_x = normalised_stack(frames, times, 0.7, float(np.mean(times)), 15,
+                                        pad=pad, min_coverage=24, pixel_sigma=SIGMA)
+    sky_map.forget_maps()
+    rows = np.clip(np.arange(norm.shape[0]) - pad, 0, frames.shape[1] - 1)
+    divided = norm / sky_map.noise_ratio_map(frames, SIGMA)[rows]
+    assert (divided < norm).any()  # the map is not all ones here
+    expected = stack_peaks(divided, along_x, threshold, 40, 1.5)
+    sky_map.forget_maps()
+    xs, ys = local_maxima(norm, along_x, threshold)
+    values = norm[xs, ys] / sky_map.noise_ratio_at(frames, SIGMA, xs, ys, pad)
+    got = strongest_peaks(xs, ys, values, threshold, 40, 1.5)
+    assert got == expected and len(got) > 3
 
 
 def reference_stack(frames: np.ndarray, times: np.ndarray, velocity: float, pad: int):

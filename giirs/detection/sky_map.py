@@ -32,9 +32,9 @@ from giirs.geometry import pixel_index
 from giirs.robust import row_medians
 
 __all__ = ["NOISE_BLOCK_PX", "GUARD_PX", "STAR_SATURATED_WIDTH_PX", "OBSCURED_NOISE_RATIO",
-           "DARK_PERCENTILE", "noise_ratio_map", "noise_ratio_blocks", "noise_ratio_at",
-           "forget_maps",
-           "dark_sky_sigma", "saturated_per_frame", "saturation_guard", "target_obscured"]
+           "DARK_PERCENTILE", "LAZY_BLOCK_SHARE", "noise_ratio_map", "noise_ratio_blocks",
+           "noise_ratio_at", "forget_maps", "dark_sky_sigma", "saturated_per_frame",
+           "saturation_guard", "target_obscured"]
 
 #: Side of the blocks of the noise map, pixels: the glow changes over tens of pixels.
 NOISE_BLOCK_PX = 16
