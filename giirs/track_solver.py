@@ -16,7 +16,7 @@ from scipy.optimize import least_squares
 if TYPE_CHECKING:
     from giirs.track_model import TrackModel
 
-__all__ = ["gauss_newton", "PARAM_SCALE", "MIN_STEP"]
+__all__ = ["gauss_newton", "PARAM_SCALE", "MIN_STEP", "MAX_PREDICTED_RATE"]
 
 #: Parameter steps below this (pixels, pixels per second, log width) end the Gauss-Newton
 #: iterations whatever the standard errors.
@@ -30,6 +30,11 @@ LM_FTOL, LM_XTOL = 1e-6, 1e-7
 #: Largest change of log(width) in one Gauss-Newton step: a faint star's first step may point
 #: far off, and a factor 1.5 per step still reaches any plausible width in two or three.
 MAX_LOG_SIGMA_STEP = 0.4
+#: Gauss-Newton converges linearly on a fit with residuals: the ratio of two successive steps
+#: (in standard errors) estimates the rate, and the step after the current one is predicted
+#: as the current one times rate / (1 - rate) (a geometric series). The prediction is trusted
+#: only while the steps shrink at least this fast.
+MAX_PREDICTED_RATE = 0.5
 #: Parameter scales (x0, vx, y0, vy, log widths or the core + halo's log widths and logit fraction)
 PARAM_SCALE = np.array([0.1, 0.05, 0.1, 0.05, 0.1, 0.1, 0.3])
 
@@ -58,7 +63,11 @@ def gauss_newton(model: TrackModel, p: np.ndarray, config
     already within a fraction of a pixel take 2-4 evaluations of residuals and Jacobian on the
     simulator's tracks, fewer than ``least_squares(method="lm")`` needs from the same seed.
     The steps solve the normal equations of :meth:`TrackModel.normal_equations`, which never
-    form the Jacobian itself. The stopping rule is statistical (``config.step_tolerance``);
+    form the Jacobian itself. The stopping rule is statistical (``config.step_tolerance``): the
+    iterations end with a step below the tolerance, or with one after which the next is
+    predicted below it from the rate at which the full steps shrink
+    (:data:`MAX_PREDICTED_RATE`: on the simulator's tracks the second step is 0.02-0.1 of
+    the first, so the evaluation that would only confirm the convergence is spared).
     MINPACK's Levenberg-Marquardt (``least_squares(method="lm")``) takes over when the steps
     fail, e.g. from a poor seed.
 
@@ -68,8 +77,10 @@ def gauss_newton(model: TrackModel, p: np.ndarray, config
         The solution.
     p_eval : ndarray, shape (n_params,)
         The last point where the model was evaluated: p without its final step, which is a
-        small fraction of the standard errors. Amplitudes, chi-square and covariance are taken
-        there rather than paying one more evaluation.
+        fraction of the standard errors (below the tolerance, or under one standard error
+        with the step after it predicted below the tolerance: the chi-square there exceeds
+        its minimum by less than the square of that fraction). Amplitudes, chi-square and
+        covariance are taken there rather than paying one more evaluation.
     normal : ndarray, shape (n_params, n_params)
         J^T J of the noise-scaled residuals at ``p_eval``.
     covariance : ndarray, shape (n_params, n_params), or None
@@ -85,6 +96,7 @@ def gauss_newton(model: TrackModel, p: np.ndarray, config
     ss = float(r @ r)
     nfev = 1
     why = "Gauss-Newton: out of evaluations"
+    last = None  # the last full step's largest part, in standard errors
     while nfev < config.max_nfev:
         normal, grad = model.normal_equations(p)
         try:
@@ -93,17 +105,31 @@ def gauss_newton(model: TrackModel, p: np.ndarray, config
             why = "Gauss-Newton: singular normal matrix"
             break
         std = np.sqrt(np.abs(np.diagonal(inverse)))
-        if (np.abs(step) <= np.maximum(config.step_tolerance * std, MIN_STEP)).all():
+        tolerance = np.maximum(config.step_tolerance * std, MIN_STEP)
+        size = np.abs(step)
+        if (size <= tolerance).all():
             return p + step, p, normal, inverse, nfev, True, ""
+        scaled = float(np.max(size / np.maximum(std, MIN_STEP)))
+        if last is not None and scaled < MAX_PREDICTED_RATE * last:
+            # the step after this one is predicted below the tolerance: this one is the last
+            rate = scaled / last
+            if (size * (rate / (1.0 - rate)) <= tolerance).all():
+                return p + step, p, normal, inverse, nfev, True, ""
+        last = scaled
         if model.n_psf:  # (np.clip's wrapper costs more than the two ufuncs)
-            np.minimum(np.maximum(step[4:], -MAX_LOG_SIGMA_STEP, out=step[4:]),
-                       MAX_LOG_SIGMA_STEP, out=step[4:])
-        for _ in range(MAX_HALVINGS):
+            clipped = np.abs(step[4:]) > MAX_LOG_SIGMA_STEP
+            if clipped.any():
+                last = None  # not a full step: no rate from it
+                np.minimum(np.maximum(step[4:], -MAX_LOG_SIGMA_STEP, out=step[4:]),
+                           MAX_LOG_SIGMA_STEP, out=step[4:])
+        for halving in range(MAX_HALVINGS):
             trial = p + step
             r_new = model.residuals(trial)
             nfev += 1
             ss_new = float(r_new @ r_new)
             if ss_new <= ss * (1.0 + SS_RISE_TOLERANCE):
+                if halving:
+                    last = None
                 break
             step *= 0.5
         else:
