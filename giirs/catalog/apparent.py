@@ -175,7 +175,7 @@ def _propagate(
     """Space motion to the observation epoch (radians out) and the parallax (arcsec)."""
     a, d = np.radians(ra), np.radians(dec)
     moving = (pmra != 0) | (pmdec != 0)
-    plx_as = np.clip(np.nan_to_num(plx), 0.0, None) / 1000.0
+    plx_as = np.where(plx > 0, plx, 0.0) / 1000.0  # none (NaN) or negative: no parallax
     if np.any(moving):
         ep1 = erfa.epj2jd(epoch)
         # pmsafe wants d(alpha)/dt in rad/yr, not mu_alpha* = d(alpha)/dt cos(delta).
