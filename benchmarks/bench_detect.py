@@ -57,7 +57,8 @@ STAGES = (
     ("block_medians", sky_map, "block_medians", 1),
     ("_saturation_guard", sky_map, "_saturation_guard", 0),
     ("stack_peaks", stack, "stack_peaks", 0),
-    ("predicted_track", stack, "predicted_track", 0),
+    ("predicted_track", stack, "predicted_track", 0),  # one peak a call (older trees)
+    ("predicted_tracks", stack, "predicted_tracks", 0),
     ("track_evidence", stack, "track_evidence", 0),
     ("concentration", stack, "concentration", 0),
     ("check_point_source", stack, "check_point_source", 0),

@@ -20,6 +20,7 @@ from giirs.detection.stack_image import (
     box_mean,
     local_maxima,
     normalised_stack,
+    refine_peaks,
     stack_peaks,
     strongest_peaks,
 )
@@ -301,6 +302,28 @@ def test_stack_peaks_are_the_thresholded_local_maxima(day_frames):
             expected.append((int(xs[k]), int(ys[k])))
     got = stack_peaks(norm, along_x, threshold, 40, 1.5)
     assert len(expected) > 40 and got == expected[:40]
+
+
+def test_refined_peaks_are_the_centres_of_mass_of_the_positive_3x3_values():
+    """Inside, at the edges and corners (the box cut, not padded) and where the box holds
+    nothing positive (the pixel itself), against each box summed directly."""
+    rng = np.random.default_rng(5)
+    stack = rng.normal(0.0, 1.0, (12, 9)).astype(np.float32)
+    stack[6, 4] = stack[7, 4] = 3.0
+    stack[2:5, 2:5] = -1.0  # no positive value about (3, 3)
+    rows = np.array([6, 0, 11, 0, 11, 3, 5, 7])
+    cols = np.array([4, 0, 8, 5, 0, 3, 8, 0])
+    x, y = refine_peaks(stack, rows, cols)
+    for k, (i, j) in enumerate(zip(rows, cols, strict=True)):
+        r0, c0 = max(i - 1, 0), max(j - 1, 0)
+        w = np.clip(stack[r0 : i + 2, c0 : j + 2].astype(float), 0.0, None)
+        if w.sum() <= 0:
+            assert (x[k], y[k]) == (i, j)
+            continue
+        ii, jj = np.mgrid[r0 : r0 + w.shape[0], c0 : c0 + w.shape[1]]
+        assert x[k] == pytest.approx((w * ii).sum() / w.sum(), abs=1e-12)
+        assert y[k] == pytest.approx((w * jj).sum() / w.sum(), abs=1e-12)
+    assert 6.0 < x[0] < 7.0 and (x[5], y[5]) == (3, 3)
 
 
 @pytest.mark.parametrize("shape", [(276, 330), (31, 3), (4, 17)])

@@ -1,6 +1,6 @@
 """Frame-by-frame evidence for the stack detector's candidates.
 
-A peak of the co-moving stack is a predicted track (:func:`predicted_track`). Its evidence
+A peak of the co-moving stack is a predicted track (:func:`predicted_tracks`). Its evidence
 comes from the exactly (Eq. 4) denoised region of interest around it: per-frame fluxes with
 the stack's own weights (optionally above a local background plane), the local pixel noise
 (:func:`track_evidence`, for all candidates at once), and the velocity and straightness of its
@@ -15,7 +15,7 @@ import numpy as np
 
 from giirs.centroid import track_com
 from giirs.detection.config import DetectionConfig
-from giirs.detection.stack_image import BINOMIAL, CORE_HALF_PX, RING_HALF_PX, refine_peak
+from giirs.detection.stack_image import BINOMIAL, CORE_HALF_PX, RING_HALF_PX, refine_peaks
 from giirs.fit import LineFit, fit_track_lsf
 from giirs.geometry import on_detector, pixel_index
 from giirs.noise import exclusion_masks, remove_fixed_noise
@@ -23,7 +23,7 @@ from giirs.result import track_positions
 from giirs.robust import row_mad_sigmas, row_medians
 from giirs.tracks import RegionOfInterest, TrackCandidate, roi_for_tracks
 
-__all__ = ["PredictedTrack", "predicted_track", "frame_fluxes", "track_evidence",
+__all__ = ["PredictedTrack", "predicted_tracks", "frame_fluxes", "track_evidence",
            "check_motion", "WEIGHTS", "RING", "RING_PIXELS"]
 
 _BOX = 2 * RING_HALF_PX + 1
@@ -64,17 +64,25 @@ class PredictedTrack:
     vis: np.ndarray
 
 
-def predicted_track(stack: np.ndarray, i: int, j: int, pad: int, velocity: float,
-                    times: np.ndarray, t_ref: float, shape: tuple[int, int]) -> PredictedTrack:
-    """The track of stack peak (i, j): sub-pixel reference position, drift over the frames.
+def predicted_tracks(stack: np.ndarray, peaks: list[tuple[int, int]], pad: int,
+                     velocity: float, times: np.ndarray, t_ref: float, shape: tuple[int, int]
+                     ) -> list[PredictedTrack]:
+    """The tracks of the stack peaks (i, j): sub-pixel reference position, drift over the
+    frames; all peaks at once.
 
     ``pad`` is the stack's extra rows before the detector's first; ``vis`` marks the frames
     in which the predicted position lies on a detector of ``shape`` pixels.
     """
-    x_ref, y_ref = refine_peak(stack, i, j)
+    if not peaks:
+        return []
+    i, j = np.array(peaks, int).T
+    x_ref, y_ref = refine_peaks(stack, i, j)
     x_ref -= pad  # stack row -> detector x
-    x_pred, y_pred = track_positions(x_ref, velocity, y_ref, 0.0, t_ref, times)
-    return PredictedTrack(x_ref, y_ref, x_pred, y_pred, on_detector(x_pred, y_pred, shape))
+    x_pred, y_pred = track_positions(x_ref[:, None], velocity, y_ref[:, None], 0.0, t_ref,
+                                     times)  # (K, C)
+    vis = on_detector(x_pred, y_pred, shape)
+    return [PredictedTrack(float(a), float(b), xp, yp, v) for a, b, xp, yp, v
+            in zip(x_ref, y_ref, x_pred, y_pred, vis, strict=True)]
 
 
 def frame_fluxes(

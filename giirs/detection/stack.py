@@ -22,7 +22,7 @@ from giirs.detection.frame_checks import (
     RING_PIXELS,
     WEIGHTS,
     check_motion,
-    predicted_track,
+    predicted_tracks,
     track_evidence,
 )
 from giirs.detection.point_source import check_point_source
@@ -141,8 +141,7 @@ def detect_stack(
     weight2 = float((WEIGHTS**2).sum())
     var = weight2 * (1.0 + 1.0 / counts) + (1.0 / RING_PIXELS if local_background else 0.0)
     sigma_f_unit = np.sqrt(var)  # times the pixel noise at the track
-    tracks = [predicted_track(stack, i, j, pad, velocity, times, t_ref, shape)
-              for i, j in peaks]
+    tracks = predicted_tracks(stack, peaks, pad, velocity, times, t_ref, shape)
     # The per-frame evidence of every track that stays long enough on the detector, computed
     # for all of them at once (also for those the loop below will find to be duplicates or
     # sidelobes: checking them together costs less than checking them one by one).

@@ -14,7 +14,7 @@ from giirs.fusion import comoving_stack
 from giirs.robust import mad_sigma
 
 __all__ = ["BINOMIAL", "CORE_HALF_PX", "RING_HALF_PX", "box_mean", "normalised_stack",
-           "stack_peaks", "local_maxima", "strongest_peaks", "refine_peak", "concentration"]
+           "stack_peaks", "local_maxima", "strongest_peaks", "refine_peaks", "concentration"]
 
 #: The stack's smoothing kernel along each axis: (1/4, 1/2, 1/4) matches the spot of a 0.3 px
 #: PSF smeared by the drift and spread by the stack's rounded shifts.
@@ -33,6 +33,7 @@ NOISELESS_STACK_SIGMA = 0.8 * 0.85 * 0.375
 #: Smallest stack noise used in the normalisation, counts: a stack of zeros stays zeros.
 MIN_STACK_SIGMA = 1e-6
 _DI, _DJ = (np.indices((3, 3)) - 1).reshape(2, -1)  # offsets of a pixel's 3 x 3 neighbours
+_BOX_DI, _BOX_DJ = _DI[None], _DJ[None]  # the same, as rows of a (K, 9) array of boxes
 
 
 def binomial_smooth(image: np.ndarray, axis: int) -> np.ndarray:
@@ -203,15 +204,24 @@ def _box(stack: np.ndarray, i: int, j: int, half: int) -> np.ndarray:
         np.float64)
 
 
-def refine_peak(stack: np.ndarray, i: int, j: int) -> tuple[float, float]:
-    """Sub-pixel peak of the co-moving stack: centre of mass of the positive 3 x 3 values."""
-    r0, c0 = max(i - CORE_HALF_PX, 0), max(j - CORE_HALF_PX, 0)
-    w = np.clip(_box(stack, i, j, CORE_HALF_PX), 0, None)
-    if w.sum() <= 0:
-        return float(i), float(j)
-    xs = np.arange(r0, r0 + w.shape[0])
-    ys = np.arange(c0, c0 + w.shape[1])
-    return float(w.sum(1) @ xs / w.sum()), float(w.sum(0) @ ys / w.sum())
+def refine_peaks(stack: np.ndarray, rows: np.ndarray, cols: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-pixel peaks of the co-moving stack: centre of mass of the positive values of the
+    3 x 3 box about each pixel (rows[k], cols[k]), cut by the edges; the pixel itself where
+    the box holds nothing positive. All peaks at once (under stray light there are dozens)."""
+    n_rows, n_cols = stack.shape
+    ii = np.asarray(rows, np.int64)[:, None] + _BOX_DI  # (K, 9): the boxes' rows and columns
+    jj = np.asarray(cols, np.int64)[:, None] + _BOX_DJ
+    # (as unsigned, a row or column before the first is beyond the last)
+    inside = (ii.view(np.uint64) < n_rows) & (jj.view(np.uint64) < n_cols)
+    w = stack.ravel().take(np.where(inside, ii * n_cols + jj, 0)).astype(np.float64)
+    w = np.where(inside & (w > 0), w, 0.0)
+    total = w.sum(axis=1)
+    some = total > 0
+    safe = np.where(some, total, 1.0)
+    x = np.where(some, (w * ii).sum(axis=1) / safe, ii[:, 4])
+    y = np.where(some, (w * jj).sum(axis=1) / safe, jj[:, 4])
+    return x, y
 
 
 def concentration(stack: np.ndarray, i: int, j: int) -> float:
