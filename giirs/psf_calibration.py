@@ -15,8 +15,10 @@ sense of Anderson & King (PASP 112, 2000) restricted to a parametric family. Two
 fitted to every sequence, the Gaussian with x and y widths and the circular core + halo
 (``psf_mode="core_halo"``: core width, halo width, halo fraction, pooled in log / logit); the
 core + halo is taken when its fits save more than ``HALO_CHI2_PER_SEQUENCE`` of chi-square per
-sequence on average. Fits that did not stand (no PSF fit, non-finite widths, a singular
-covariance) are left out. The PSF fit of ``giirs process --psf FILE`` then holds these widths.
+sequence on average, and the Gaussian is circular (:func:`circular_width`) unless its two
+widths differ by more than ``CIRCULAR_TEST_CHI2``. Fits that did not stand (no PSF fit,
+non-finite widths, a singular covariance) are left out. The PSF fit of ``giirs process --psf
+FILE`` then holds these widths.
 
 The file is JSON with ``format_version``, the model and its parameters, and what it was built
 from (inputs, their count, the date, the giirs version, the pipeline configuration);
@@ -38,7 +40,7 @@ import numpy as np
 from scipy.special import expit  # the logistic function, without exp overflow warnings
 
 __all__ = ["FORMAT_VERSION", "PsfCalibration", "PsfCalibrationError", "build_calibration",
-           "pool_widths", "MIN_SEQUENCES"]
+           "pool_widths", "circular_width", "CIRCULAR_TEST_CHI2", "MIN_SEQUENCES"]
 
 #: Version of the calibration file format; :meth:`PsfCalibration.load` refuses others.
 FORMAT_VERSION = 1
@@ -48,6 +50,12 @@ MODELS = ("gaussian", "core_halo")
 #: Gaussian fits' by more than this per sequence on average: the Bayesian criterion, ln(2000),
 #: of its one more parameter in each sequence's ~2000 pixel values.
 HALO_CHI2_PER_SEQUENCE = 7.6
+#: The calibrated Gaussian is circular, one width from both axes' information, unless its x
+#: and y widths differ by more than this chi-square (two standard errors, the model choice of
+#: a sequence's width, ``giirs.fit.WIDTH_TEST_CHI2``): the y width alone is known several
+#: times worse than the x width (one y phase a sequence), and a y width off by its error
+#: biases the y position of every bright star.
+CIRCULAR_TEST_CHI2 = 4.0
 #: Fewest usable fits a calibration is built from: fewer cannot cover the y phases.
 MIN_SEQUENCES = 3
 #: Plausible PSF widths, pixels: beyond them the file is taken as corrupt, not as a PSF.
@@ -318,8 +326,40 @@ def build_calibration(sequences: Iterable[Any], config: Any = None, *,
         core_err = core * float(np.sqrt(tcov[0, 0]))
         return PsfCalibration(core, core, core_err, core_err, len(shapes), model="core_halo",
                               halo_sigma=halo_s, halo_weight=w, **common)
+    sigma, error, z2 = circular_width(mean, cov)
+    if z2 < CIRCULAR_TEST_CHI2:
+        return PsfCalibration(sigma, sigma, error, error, len(widths), **common)
     return PsfCalibration(float(mean[0]), float(mean[1]), float(np.sqrt(cov[0, 0])),
                           float(np.sqrt(cov[1, 1])), len(widths), **common)
+
+
+def circular_width(mean: np.ndarray, covariance: np.ndarray) -> tuple[float, float, float]:
+    """The one width of a circular PSF from pooled (sigma_x, sigma_y), and the test of it.
+
+    The generalised least-squares mean s = (1^T C^-1 m) / (1^T C^-1 1), with its standard
+    error (1^T C^-1 1)^-1/2: the maximum likelihood of the pooled fits with the widths equal.
+
+    Parameters
+    ----------
+    mean : ndarray, shape (2,)
+        Pooled (sigma_x, sigma_y), pixels (:func:`pool_widths`).
+    covariance : ndarray, shape (2, 2)
+        Their covariance, pixels^2.
+
+    Returns
+    -------
+    sigma, error : float
+        The circular width and its standard error, pixels.
+    z2 : float
+        (sigma_x - sigma_y)^2 over its variance: chi-square with one degree of freedom if the
+        PSF is circular.
+    """
+    info = np.linalg.inv(covariance)
+    weight = float(info.sum())
+    sigma = float(info.sum(axis=0) @ mean) / weight
+    diff = float(mean[0] - mean[1])
+    var_diff = float(covariance[0, 0] + covariance[1, 1] - 2.0 * covariance[0, 1])
+    return sigma, float(np.sqrt(1.0 / weight)), diff * diff / var_diff
 
 
 def _usable_halo(star: Any) -> tuple[np.ndarray, np.ndarray] | None:

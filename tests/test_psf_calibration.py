@@ -18,10 +18,12 @@ from giirs import instrument
 from giirs.cli import main
 from giirs.pipeline import PipelineConfig, process
 from giirs.psf_calibration import (
+    CIRCULAR_TEST_CHI2,
     FORMAT_VERSION,
     PsfCalibration,
     PsfCalibrationError,
     build_calibration,
+    circular_width,
     pool_widths,
 )
 from giirs.sequence import Sequence, write_sequence
@@ -69,6 +71,23 @@ def test_pooled_widths_recover_an_elliptical_psf_without_truth(calibration):
     assert calibration.sigma_y == pytest.approx(SIGMA_Y, abs=4 * calibration.sigma_y_err + 2e-3)
     assert calibration.sigma_y_err < 0.01
     assert calibration.inputs == tuple(f"ell_{k:02d}" for k in range(14))
+
+
+def test_a_circular_psf_is_calibrated_with_one_width_from_both_axes():
+    """Pooled x and y widths that agree within CIRCULAR_TEST_CHI2 become one width with the
+    information of both axes (the y width alone is known several times worse); the
+    elliptical fixture above keeps its two widths (its z2 is in the thousands)."""
+    seqs, _ = _sequences(6, seed=2, density=gaussian(SIGMA_X, SIGMA_X))
+    cal = build_calibration(seqs)
+    assert cal.model == "gaussian" and cal.sigma_x == cal.sigma_y
+    assert cal.sigma_x == pytest.approx(SIGMA_X, abs=4 * cal.sigma_x_err + 2e-3)
+    mean = np.array([0.2701, 0.2720])
+    cov = np.array([[1e-8, 0.0], [0.0, 4e-6]])  # y known 20x worse than x
+    sigma, error, z2 = circular_width(mean, cov)
+    assert sigma == pytest.approx((0.2701 / 1e-8 + 0.2720 / 4e-6) / (1 / 1e-8 + 1 / 4e-6))
+    assert error == pytest.approx((1 / 1e-8 + 1 / 4e-6) ** -0.5)
+    assert z2 == pytest.approx(0.0019**2 / (1e-8 + 4e-6))
+    assert z2 < CIRCULAR_TEST_CHI2 and circular_width(mean, cov / 100)[2] > CIRCULAR_TEST_CHI2
 
 
 def test_the_calibrated_fit_beats_the_per_sequence_estimate_on_y(sequences, calibration):
