@@ -15,8 +15,11 @@ sense of Anderson & King (PASP 112, 2000) restricted to a parametric family. Two
 fitted to every sequence, the Gaussian with x and y widths and the circular core + halo
 (``psf_mode="core_halo"``: core width, halo width, halo fraction, pooled in log / logit); the
 core + halo is taken when its fits save more than ``HALO_CHI2_PER_SEQUENCE`` of chi-square per
-sequence on average, and the Gaussian is circular (:func:`circular_width`) unless its two
-widths differ by more than ``CIRCULAR_TEST_CHI2``. Fits that did not stand (no PSF fit,
+sequence on average. The Gaussian's pooled y width, one step towards the joint likelihood's
+maximum from estimates that are far from Gaussian (one y phase each), is then taken to that
+maximum by refitting every star with the widths held (:mod:`giirs.width_profile`), and the
+Gaussian is circular (:func:`circular_width`) unless its two widths differ by more than
+``CIRCULAR_TEST_CHI2``. Fits that did not stand (no PSF fit,
 non-finite widths, a singular covariance) are left out. The PSF fit of ``giirs process --psf
 FILE`` then holds these widths.
 
@@ -38,6 +41,9 @@ from typing import Any
 
 import numpy as np
 from scipy.special import expit  # the logistic function, without exp overflow warnings
+
+from giirs.noise_stats import temporal_noise_sigma
+from giirs.width_profile import profile_y_width, star_region
 
 __all__ = ["FORMAT_VERSION", "PsfCalibration", "PsfCalibrationError", "build_calibration",
            "pool_widths", "circular_width", "CIRCULAR_TEST_CHI2", "MIN_SEQUENCES"]
@@ -295,15 +301,20 @@ def build_calibration(sequences: Iterable[Any], config: Any = None, *,
     gauss_config, halo_config = variant("estimate_xy"), variant("core_halo")
     widths, covs, seen = [], [], []
     shapes, shape_covs, chi2_saved = [], [], []
+    regions = []  # each usable star's region, for the joint likelihood of the y width
     for seq in sequences:
         seen.append(seq.seq_id)
         gauss = process(seq, gauss_config).stars
         halo = process(seq, halo_config).stars
+        noise = None
         for star in gauss:
             got = _usable(star)
             if got is not None:
                 widths.append(got[0])
                 covs.append(got[1])
+                if noise is None:
+                    noise = temporal_noise_sigma(seq.frames)
+                regions.append(star_region(seq, star.fit, noise))
         for g, h in zip(gauss, halo, strict=False):
             got = _usable_halo(h)
             if got is not None and g.extra.get("misfit") and h.extra.get("misfit"):
@@ -326,6 +337,12 @@ def build_calibration(sequences: Iterable[Any], config: Any = None, *,
         core_err = core * float(np.sqrt(tcov[0, 0]))
         return PsfCalibration(core, core, core_err, core_err, len(shapes), model="core_halo",
                               halo_sigma=halo_s, halo_weight=w, **common)
+    # the y width where the joint likelihood is greatest (the pooling is one step towards it)
+    profile = profile_y_width(regions, dataclasses.replace(gauss_config.psf, sigma_psf=mean[0]),
+                              float(mean[1]), float(np.sqrt(cov[1, 1])), config.saturation)
+    if profile is not None:
+        mean = np.array([mean[0], profile[0]])
+        cov = np.array([[cov[0, 0], 0.0], [0.0, profile[1] ** 2]])  # (the x width held)
     sigma, error, z2 = circular_width(mean, cov)
     if z2 < CIRCULAR_TEST_CHI2:
         return PsfCalibration(sigma, sigma, error, error, len(widths), **common)

@@ -27,6 +27,7 @@ from giirs.psf_calibration import (
     pool_widths,
 )
 from giirs.sequence import Sequence, write_sequence
+from giirs.width_profile import profile_y_width, star_region, summed_chi2
 
 SIGMA_X, SIGMA_Y = 0.27, 0.36
 ENERGY = float(instrument.star_energy(5.0))
@@ -88,6 +89,28 @@ def test_a_circular_psf_is_calibrated_with_one_width_from_both_axes():
     assert error == pytest.approx((1 / 1e-8 + 1 / 4e-6) ** -0.5)
     assert z2 == pytest.approx(0.0019**2 / (1e-8 + 4e-6))
     assert z2 < CIRCULAR_TEST_CHI2 and circular_width(mean, cov / 100)[2] > CIRCULAR_TEST_CHI2
+
+
+def test_the_y_width_is_the_minimum_of_the_held_fits_summed_chi_square():
+    """profile_y_width lands where a scan of summed_chi2 has its minimum, the chi-square grows
+    by one at its error, and for a narrow PSF (0.20 px, where the pooled per-sequence
+    estimates are biased: docs/psf_mismatch.md) it is the true width within its errors."""
+    seqs, _ = _sequences(6, sigma_n=2.0, seed=3, density=gaussian(0.2, 0.2))
+    base = PipelineConfig()
+    config = dataclasses.replace(base, psf=dataclasses.replace(
+        base.psf, psf_mode="estimate_xy", width_test_chi2=None, halo_test_chi2=None))
+    regions = [star_region(s, process(s, config).stars[0].fit) for s in seqs]
+    psf = dataclasses.replace(config.psf, sigma_psf=0.2)
+    got = profile_y_width(regions, psf, 0.206, 0.002)  # started 3 steps off
+    assert got is not None
+    y, err = got
+    scan = y + err * np.linspace(-2.0, 2.0, 9)
+    chi2 = np.array([summed_chi2(regions, dataclasses.replace(psf, sigma_y_psf=v))
+                     for v in scan])
+    assert int(np.argmin(chi2)) == 4
+    # +- err: +1 (the profile is not quite a parabola: 0.97 and 1.30 here)
+    assert chi2[[2, 6]] - chi2[4] == pytest.approx([1.0, 1.0], abs=0.4)
+    assert y == pytest.approx(0.2, abs=3 * err + 1e-3)
 
 
 def test_the_calibrated_fit_beats_the_per_sequence_estimate_on_y(sequences, calibration):

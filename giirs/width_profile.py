@@ -1,0 +1,152 @@
+"""The joint likelihood of a PSF's y width over many stars: held fits' chi-square against it.
+
+A calibration (:mod:`giirs.psf_calibration`) pools every star's own width estimate by its
+information, one Gauss-Newton step of the joint likelihood in which the widths are common:
+exact when each estimate is Gaussian about the truth. A y width from one sequence is not
+(the track keeps one sub-pixel y phase, and at most phases the y width and the y position
+change the pixels alike), and for a narrow PSF the pooled y width lands several standard
+errors from the joint likelihood's maximum (0.2048 +- 0.0011 px for a 0.20 px Gaussian,
+docs/psf_mismatch.md). Here that maximum is found directly: every star's region is fitted
+again with the widths held, and the chi-square summed over the stars is minimised over the y
+width by parabolas through three widths a standard error apart, moved until the minimum lies
+between them (:func:`profile_y_width`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence as Seq
+
+import numpy as np
+
+from giirs import instrument
+from giirs.fit import LineFit, PsfFitConfig, fit_track_psf
+from giirs.geometry import on_detector
+from giirs.noise_stats import temporal_noise_sigma
+from giirs.tracks import roi_for_track
+
+__all__ = ["StarRegion", "star_region", "summed_chi2", "profile_y_width",
+           "PROFILE_MAX_MOVES", "PROFILE_STEP_TOLERANCE"]
+
+#: Parabolas tried before the profile gives up (its minimum not between its three widths):
+#: the pooled width then stands.
+PROFILE_MAX_MOVES = 6
+#: The held fits of the profile iterate until their steps are below this fraction of a
+#: standard error (the pipeline's 0.05 leaves a chi-square error of up to ~0.25 a star, which
+#: summed over the stars would blur a parabola whose unit is one).
+PROFILE_STEP_TOLERANCE = 1e-3
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class StarRegion:
+    """What one star's held fit needs, cut from its sequence (the sequence can go).
+
+    Attributes
+    ----------
+    cube : ndarray, shape (C, h, w)
+        Raw frames of the star's region, counts.
+    origin : (int, int)
+        Detector (x, y) of ``cube[:, 0, 0]``.
+    times : ndarray, shape (C,)
+        Frame times, seconds.
+    init : LineFit
+        Starting trajectory (the star's fit in the calibration's first pass).
+    frames : ndarray of bool, shape (C,)
+        Frames in which the track is on the detector.
+    noise_sigma : float
+        Per-pixel noise of the sequence, counts (:func:`giirs.noise_stats.temporal_noise_sigma`).
+    exposure : float
+        Exposure time, seconds (the frame period).
+    """
+
+    cube: np.ndarray
+    origin: tuple[int, int]
+    times: np.ndarray
+    init: LineFit
+    frames: np.ndarray
+    noise_sigma: float
+    exposure: float
+
+
+def star_region(sequence, fit, noise_sigma: float | None = None) -> StarRegion:
+    """The region of a fitted star's track in ``sequence`` (a ``giirs.sequence.Sequence``;
+    ``fit`` a ``giirs.result.TrajectoryFit``), as the pipeline cuts it for its PSF fit."""
+    times = np.asarray(sequence.times, float)
+    x, y = fit.at(times)
+    shape = sequence.frames.shape[1:]
+    roi = roi_for_track(x, y, shape)
+    n = times.size
+    init = LineFit(fit.x0, fit.vx, fit.y0, fit.vy, fit.t_ref, np.zeros(n, bool),
+                   np.full(n, np.nan), np.full(n, np.nan), float("nan"))
+    if noise_sigma is None:
+        noise_sigma = temporal_noise_sigma(sequence.frames)
+    return StarRegion(np.array(roi.cut(sequence.frames)), roi.origin, times, init,
+                      on_detector(x, y, shape), max(float(noise_sigma), instrument.ROUNDING_SIGMA),
+                      1.0 / float(sequence.frame_rate))
+
+
+def summed_chi2(regions: Seq[StarRegion], psf: PsfFitConfig,
+                saturation: float | None = None) -> float:
+    """Chi-square of every region's fit with the widths of ``psf`` held, summed (noise units);
+    NaN when a fit fails."""
+    held = dataclasses.replace(psf, psf_mode="fixed", width_test_chi2=None, halo_test_chi2=None,
+                               outlier_chi2=math.inf, step_tolerance=PROFILE_STEP_TOLERANCE)
+    total = 0.0
+    for r in regions:
+        try:
+            fit = fit_track_psf(r.cube, r.times, r.init, origin=r.origin,
+                                noise_sigma=r.noise_sigma,
+                                config=dataclasses.replace(held, exposure=r.exposure),
+                                frames_mask=r.frames, saturation=saturation)
+        except (ValueError, np.linalg.LinAlgError):
+            return float("nan")
+        if not (fit.success and math.isfinite(fit.chi2)):
+            return float("nan")
+        total += float(fit.chi2)
+    return total
+
+
+def profile_y_width(regions: Seq[StarRegion], psf: PsfFitConfig, sigma_y: float, error: float,
+                    saturation: float | None = None) -> tuple[float, float] | None:
+    """The y width where the summed chi-square of the held fits is least, and its error.
+
+    Parameters
+    ----------
+    regions : sequence of StarRegion
+    psf : PsfFitConfig
+        The fit; its ``sigma_psf`` (the x width) is held throughout.
+    sigma_y, error : float
+        The pooled y width and its standard error, pixels: the first parabola's middle and
+        step.
+    saturation : float, optional
+
+    Returns
+    -------
+    (float, float) or None
+        The minimum and sqrt(2 / curvature), the width where the chi-square has grown by
+        one, pixels; None when no parabola through three widths has its minimum between them
+        within :data:`PROFILE_MAX_MOVES` (the pooled width then stands).
+    """
+    if not regions or not (error > 0 and sigma_y > 2 * error):
+        return None
+    memo: dict[float, float] = {}
+
+    def chi2(s: float) -> float:
+        if s not in memo:
+            memo[s] = summed_chi2(regions, dataclasses.replace(psf, sigma_y_psf=s), saturation)
+        return memo[s]
+
+    centre, step = sigma_y, error
+    for _ in range(PROFILE_MAX_MOVES):
+        if centre - step <= 0:
+            return None
+        a, b, c = chi2(centre - step), chi2(centre), chi2(centre + step)
+        second = a - 2.0 * b + c
+        if not (math.isfinite(second) and second > 0):
+            return None
+        vertex = 0.5 * step * (a - c) / second  # offset of the parabola's minimum
+        if abs(vertex) <= step:
+            return centre + vertex, step * math.sqrt(2.0 / second)
+        centre += math.copysign(2.0 * step, vertex)  # at most two steps a move
+    return None
