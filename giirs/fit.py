@@ -351,6 +351,7 @@ def fit_track_psf(
             # the Wald statistic is the held width's test already (asymptotically the score's)
             p_width = pval(z2, model.n_psf)
             model = held
+    fit = _settled(model, fit, config)
     if model.n_psf == 0 and model.held_halo is None and not np.isfinite(p_width):
         # a width held as configured (psf_mode "fixed"): its score test
         free = dataclasses.replace(config, psf_mode="estimate")
@@ -366,7 +367,8 @@ def fit_track_psf(
         try:
             halo_fit = _fit(halo_model, halo_model.initial(fit.p[:4]), fit.use, halo_config,
                             refit_outliers=False)
-            halo = _assemble(halo_model, halo_fit, init.t_ref, n, halo_config, pval)
+            halo = _assemble(halo_model, _settled(halo_model, halo_fit, halo_config),
+                             init.t_ref, n, halo_config, pval)
         except (ValueError, np.linalg.LinAlgError):  # the single width's fit stands
             halo = None
         if halo is not None:
@@ -417,6 +419,21 @@ def _fit(model: TrackModel, p: np.ndarray, use: np.ndarray, config: PsfFitConfig
             break
         use = use & ~bad
     return _Fit(p, p_eval, normal, cov, success, message, chi2, use, nfev)
+
+
+def _settled(model: TrackModel, fit: _Fit, config: PsfFitConfig) -> _Fit:
+    """``fit`` evaluated at its returned trajectory: after a predictive stop
+    (``giirs.track_solver``) the last evaluation lies one step before it, and the amplitudes,
+    backgrounds, chi-square and score test are the trajectory's own only there (one more
+    evaluation when that step exceeds the tolerance; a refit started at its minimum needs
+    none)."""
+    if fit.covariance is None or fit.p_eval is fit.p:
+        return fit
+    std = np.sqrt(np.abs(np.diagonal(fit.covariance)))
+    if np.all(np.abs(fit.p - fit.p_eval) <= config.step_tolerance * std):
+        return fit
+    chi2 = model.frame_chi2(fit.p)
+    return fit._replace(p_eval=fit.p, chi2=chi2, nfev=fit.nfev + 1)
 
 
 def _assemble(model: TrackModel, fit: _Fit, t_ref: float, n: int, config: PsfFitConfig,

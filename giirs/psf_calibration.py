@@ -14,8 +14,8 @@ widths are common and every trajectory its own): the effective PSF of the instru
 sense of Anderson & King (PASP 112, 2000) restricted to a parametric family. Two families are
 fitted to every sequence, the Gaussian with x and y widths and the circular core + halo
 (``psf_mode="core_halo"``: core width, halo width, halo fraction, pooled in log / logit); the
-core + halo is taken when its fits save more than ``HALO_CHI2_PER_SEQUENCE`` of chi-square per
-sequence on average. The Gaussian's pooled y width, one step towards the joint likelihood's
+core + halo is taken when its fits save more than ``HALO_CHI2_PER_SEQUENCE`` of chi-square in
+the median sequence. The Gaussian's pooled y width, one step towards the joint likelihood's
 maximum from estimates that are far from Gaussian (one y phase each), is then taken to that
 maximum by refitting every star with the widths held (:mod:`giirs.width_profile`), and the
 Gaussian is circular (:func:`circular_width`) unless its two widths differ by more than
@@ -53,8 +53,9 @@ FORMAT_VERSION = 1
 #: Models a calibration file may name: x and y Gaussian widths; a circular core + halo.
 MODELS = ("gaussian", "core_halo")
 #: The core + halo is the calibrated model when its fits lower the chi-square below the
-#: Gaussian fits' by more than this per sequence on average: the Bayesian criterion, ln(2000),
-#: of its one more parameter in each sequence's ~2000 pixel values.
+#: Gaussian fits' by more than this in the median sequence: the Bayesian criterion, ln(2000),
+#: of its one more parameter in each sequence's ~2000 pixel values (the median, not the mean:
+#: one Gaussian fit gone astray saved 6500 against a median of 0.2 for a 0.25 px Gaussian).
 HALO_CHI2_PER_SEQUENCE = 7.6
 #: The calibrated Gaussian is circular, one width from both axes' information, unless its x
 #: and y widths differ by more than this chi-square (two standard errors, the model choice of
@@ -275,7 +276,7 @@ def build_calibration(sequences: Iterable[Any], config: Any = None, *,
         The pipeline (default ``PipelineConfig()``); its PSF fit is run twice on every
         sequence, with both Gaussian widths free (``psf_mode="estimate_xy"``) and as a core +
         halo (``"core_halo"``), and every star it fitted is pooled; the core + halo is the model
-        when it lowers the chi-square by ``HALO_CHI2_PER_SEQUENCE`` per sequence on average.
+        when it lowers the chi-square by ``HALO_CHI2_PER_SEQUENCE`` in the median sequence.
     names : iterable of str, optional
         What to record as the inputs (default the SEQIDs).
 
@@ -328,7 +329,7 @@ def build_calibration(sequences: Iterable[Any], config: Any = None, *,
     created = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     common = dict(inputs=tuple(names) if names is not None else tuple(seen), created=created,
                   giirs_version=__version__, config=config.to_dict())
-    if len(shapes) >= MIN_SEQUENCES and np.mean(chi2_saved) > HALO_CHI2_PER_SEQUENCE:
+    if len(shapes) >= MIN_SEQUENCES and np.median(chi2_saved) > HALO_CHI2_PER_SEQUENCE:
         # pooled in the fit's own parameters (log widths, logit fraction), where each fit's
         # covariance is nearest to Gaussian
         theta, tcov = pool_widths(np.array(shapes), np.array(shape_covs))

@@ -191,15 +191,20 @@ def test_psf_fit_converges_from_a_poor_seed():
     assert fit.y0 == pytest.approx(y0, abs=1e-5)
 
 
-def test_psf_fit_with_frame_offsets_and_saturated_pixels_is_exact_without_noise():
+@pytest.mark.parametrize("mode", ["estimate", "fixed"])
+def test_psf_fit_with_frame_offsets_and_saturated_pixels_is_exact_without_noise(mode):
     # Stray light adds a level that changes from frame to frame; saturated pixels are left out.
+    # Held from the line fit's seed ("fixed"), the Gauss-Newton iterations end with a step
+    # after their last evaluation: the backgrounds and chi-square are still the solution's.
     bg = 200 + 5 * np.random.default_rng(4).standard_normal((30, 11))
     x_ref, y0 = 15.37, 5.3
     cube = _track_cube(x_ref, y0, 3000.0, bg=bg)
     cube += np.linspace(0.0, 40.0, 24)[:, None, None]
     peak = cube.max()
     fit = fit_track_psf(cube, TIMES, _seed(x_ref, y0), noise_sigma=1.0,
-                        saturation=0.8 * peak)  # clips the brightest pixels of some frames
+                        saturation=0.8 * peak,  # clips the brightest pixels of some frames
+                        config=PsfFitConfig(psf_mode=mode))
+    assert fit.chi2 < 1e-4
     assert fit.success
     assert fit.x0 == pytest.approx(x_ref, abs=1e-6)
     assert fit.y0 == pytest.approx(y0, abs=1e-6)
