@@ -19,9 +19,8 @@ the median sequence. The Gaussian's pooled y width, one step towards the joint l
 maximum from estimates that are far from Gaussian (one y phase each), is then taken to that
 maximum by refitting every star with the widths held (:mod:`giirs.width_profile`), and the
 Gaussian is circular (:func:`circular_width`) unless its two widths differ by more than
-``CIRCULAR_TEST_CHI2``. Fits that did not stand (no PSF fit,
-non-finite widths, a singular covariance) are left out. The PSF fit of ``giirs process --psf
-FILE`` then holds these widths.
+``CIRCULAR_TEST_CHI2``. Fits that did not stand (no PSF fit, non-finite widths, a singular
+covariance) are left out. The PSF fit of ``giirs process --psf FILE`` then holds these widths.
 
 The file is JSON with ``format_version``, the model and its parameters, and what it was built
 from (inputs, their count, the date, the giirs version, the pipeline configuration);
