@@ -57,7 +57,8 @@ class StarRegion:
     noise_sigma : float
         Per-pixel noise of the sequence, counts (:func:`giirs.noise_stats.temporal_noise_sigma`).
     exposure : float
-        Exposure time, seconds (the frame period).
+        Exposure time, seconds (the frame period: what the pipeline takes when the fit's
+        configuration leaves it open).
     """
 
     cube: np.ndarray
@@ -97,7 +98,8 @@ def summed_chi2(regions: Seq[StarRegion], psf: PsfFitConfig,
         try:
             fit = fit_track_psf(r.cube, r.times, r.init, origin=r.origin,
                                 noise_sigma=r.noise_sigma,
-                                config=dataclasses.replace(held, exposure=r.exposure),
+                                config=held if held.exposure is not None
+                                else dataclasses.replace(held, exposure=r.exposure),
                                 frames_mask=r.frames, saturation=saturation)
         except (ValueError, np.linalg.LinAlgError):
             return float("nan")
