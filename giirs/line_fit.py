@@ -43,6 +43,13 @@ class LineFit(TrajectoryFit):
     residual_y: np.ndarray
     rms: float
 
+    @classmethod
+    def unmeasured(cls, track: TrajectoryFit, n: int) -> LineFit:
+        """``track`` as a line fit of ``n`` frames with no measured centres (no inliers, NaN
+        residuals and rms): the starting trajectory of a PSF fit without a line fit."""
+        return cls(track.x0, track.vx, track.y0, track.vy, track.t_ref, np.zeros(n, bool),
+                   np.full(n, np.nan), np.full(n, np.nan), float("nan"))
+
 
 def _line_lstsq(t: np.ndarray, v: np.ndarray) -> tuple[float, float]:
     """Intercept and slope of the least-squares line v = b + slope t (the normal equations in

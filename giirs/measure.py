@@ -136,9 +136,7 @@ def measure_track(
     method = "lsf"
     fallback = ""
     if lsf is None:
-        track, n = candidate.trajectory(), len(times)
-        seed = LineFit(track.x0, track.vx, track.y0, track.vy, track.t_ref, np.zeros(n, bool),
-                       np.full(n, np.nan), np.full(n, np.nan), float("nan"))
+        seed = LineFit.unmeasured(candidate.trajectory(), len(times))
     else:
         seed = psf_seed(lsf, config.psf)
     if config.refine == "psf":

@@ -77,9 +77,7 @@ def star_region(sequence, fit, noise_sigma: float | None = None) -> StarRegion:
     x, y = fit.at(times)
     shape = sequence.frames.shape[1:]
     roi = roi_for_track(x, y, shape)
-    n = times.size
-    init = LineFit(fit.x0, fit.vx, fit.y0, fit.vy, fit.t_ref, np.zeros(n, bool),
-                   np.full(n, np.nan), np.full(n, np.nan), float("nan"))
+    init = LineFit.unmeasured(fit, times.size)
     if noise_sigma is None:
         noise_sigma = temporal_noise_sigma(sequence.frames)
     return StarRegion(np.array(roi.cut(sequence.frames)), roi.origin, times, init,
