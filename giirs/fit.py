@@ -28,7 +28,7 @@ from giirs.noise_stats import region_level_varies
 from giirs.result import TrajectoryFit
 from giirs.robust import median
 from giirs.track_model import PSF_MODES, TrackModel, psf_parameter_count
-from giirs.track_solver import gauss_newton
+from giirs.track_solver import gauss_newton, step_tolerance
 
 __all__ = ["LineFit", "fit_track_lsf", "PsfFitConfig", "PsfTrackFit", "fit_track_psf",
            "FIT_ROW_MARGIN_PX", "MIN_LINE_FRAMES", "MISFIT_P_VALUE", "WIDTH_TEST_CHI2",
@@ -429,8 +429,7 @@ def _settled(model: TrackModel, fit: _Fit, config: PsfFitConfig) -> _Fit:
     none)."""
     if fit.covariance is None or fit.p_eval is fit.p:
         return fit
-    std = np.sqrt(np.abs(np.diagonal(fit.covariance)))
-    if np.all(np.abs(fit.p - fit.p_eval) <= config.step_tolerance * std):
+    if np.all(np.abs(fit.p - fit.p_eval) <= step_tolerance(fit.covariance, config)[1]):
         return fit
     chi2 = model.frame_chi2(fit.p)
     return fit._replace(p_eval=fit.p, chi2=chi2, nfev=fit.nfev + 1)

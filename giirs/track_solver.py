@@ -14,9 +14,10 @@ from scipy.linalg.lapack import dposv
 from scipy.optimize import least_squares
 
 if TYPE_CHECKING:
+    from giirs.fit import PsfFitConfig
     from giirs.track_model import TrackModel
 
-__all__ = ["gauss_newton", "PARAM_SCALE", "MIN_STEP", "MAX_PREDICTED_RATE"]
+__all__ = ["gauss_newton", "step_tolerance", "PARAM_SCALE", "MIN_STEP", "MAX_PREDICTED_RATE"]
 
 #: Parameter steps below this (pixels, pixels per second, log width) end the Gauss-Newton
 #: iterations whatever the standard errors.
@@ -54,6 +55,13 @@ def _inverse_and_step(normal: np.ndarray, grad: np.ndarray) -> tuple[np.ndarray,
     return inverse, -(inverse @ grad)
 
 
+def step_tolerance(inverse: np.ndarray, config: PsfFitConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The parameters' standard errors sqrt(diag((J^T J)^-1)) and the step below which each
+    has converged: ``config.step_tolerance`` of its standard error, at least ``MIN_STEP``."""
+    std = np.sqrt(np.abs(np.diagonal(inverse)))
+    return std, np.maximum(config.step_tolerance * std, MIN_STEP)
+
+
 def gauss_newton(model: TrackModel, p: np.ndarray, config
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, int, bool,
                             str]:
@@ -76,11 +84,12 @@ def gauss_newton(model: TrackModel, p: np.ndarray, config
     p : ndarray, shape (n_params,)
         The solution.
     p_eval : ndarray, shape (n_params,)
-        The last point where the model was evaluated: p without its final step, which is a
-        fraction of the standard errors (below the tolerance, or under one standard error
-        with the step after it predicted below the tolerance: the chi-square there exceeds
-        its minimum by less than the square of that fraction). Amplitudes, chi-square and
-        covariance are taken there rather than paying one more evaluation.
+        The last point where the model was evaluated: p without its final step, which is
+        below the tolerance (:func:`step_tolerance`), or under one standard error with the
+        step after it predicted below the tolerance. The covariance is taken there; a caller
+        that reports the amplitudes and chi-square evaluates the model at p when the final
+        step exceeds the tolerance (``giirs.fit``), and a caller that only moves on (a fit
+        refitted with the width held) pays nothing.
     normal : ndarray, shape (n_params, n_params)
         J^T J of the noise-scaled residuals at ``p_eval``.
     covariance : ndarray, shape (n_params, n_params), or None
@@ -104,8 +113,7 @@ def gauss_newton(model: TrackModel, p: np.ndarray, config
         except np.linalg.LinAlgError:
             why = "Gauss-Newton: singular normal matrix"
             break
-        std = np.sqrt(np.abs(np.diagonal(inverse)))
-        tolerance = np.maximum(config.step_tolerance * std, MIN_STEP)
+        std, tolerance = step_tolerance(inverse, config)
         size = np.abs(step)
         if (size <= tolerance).all():
             return p + step, p, normal, inverse, nfev, True, ""
