@@ -127,8 +127,7 @@ def noise_ratio_at(frames: np.ndarray, pixel_sigma: float, rows: np.ndarray, col
     wanted = np.unique(keys)
     if wanted.size > LAZY_BLOCK_SHARE * nbx * nby:
         return noise_ratio_blocks(frames, pixel_sigma)[bi, bj]
-    sigma = _block_sigmas(_sample_blocks(frames)[wanted // nby, wanted % nby],
-                          frames.dtype.kind in "iu" and frames.dtype.itemsize <= 2)
+    sigma = _block_sigmas(_sample_blocks(frames)[wanted // nby, wanted % nby])
     return _ratio(sigma, pixel_sigma)[np.searchsorted(wanted, keys)]
 
 
@@ -165,9 +164,10 @@ def _sample_blocks(frames: np.ndarray) -> np.ndarray:
     return sub.reshape(sub.shape[0], nbx, b, nby, b).transpose(1, 3, 0, 2, 4)
 
 
-def _block_sigmas(blocks: np.ndarray, exact: bool) -> np.ndarray:
+def _block_sigmas(blocks: np.ndarray) -> np.ndarray:
     """The temporal noise of blocks of samples (..., frame, row, column), counts."""
     m = blocks.shape[-3] - 1
+    exact = blocks.dtype.kind in "iu" and blocks.dtype.itemsize <= 2
     # frame differences: the fixed pattern cancels, and the sky's steady growth is their mean
     # per pixel; |difference of two frames| has median 0.6745 sqrt(2) sigma.
     if exact:
@@ -195,8 +195,7 @@ def _ratio(sigma: np.ndarray, pixel_sigma: float) -> np.ndarray:
 
 def _noise_ratio_map(frames: np.ndarray, pixel_sigma: float) -> tuple[np.ndarray, np.ndarray]:
     """(ratio per block, float32; the noise per block, counts)."""
-    sigma = _block_sigmas(_sample_blocks(frames),
-                          frames.dtype.kind in "iu" and frames.dtype.itemsize <= 2)
+    sigma = _block_sigmas(_sample_blocks(frames))
     return _ratio(sigma, pixel_sigma), sigma
 
 

@@ -33,7 +33,6 @@ NOISELESS_STACK_SIGMA = 0.8 * 0.85 * 0.375
 #: Smallest stack noise used in the normalisation, counts: a stack of zeros stays zeros.
 MIN_STACK_SIGMA = 1e-6
 _DI, _DJ = (np.indices((3, 3)) - 1).reshape(2, -1)  # offsets of a pixel's 3 x 3 neighbours
-_BOX_DI, _BOX_DJ = _DI[None], _DJ[None]  # the same, as rows of a (K, 9) array of boxes
 
 
 def binomial_smooth(image: np.ndarray, axis: int) -> np.ndarray:
@@ -210,8 +209,8 @@ def refine_peaks(stack: np.ndarray, rows: np.ndarray, cols: np.ndarray
     3 x 3 box about each pixel (rows[k], cols[k]), cut by the edges; the pixel itself where
     the box holds nothing positive. All peaks at once (under stray light there are dozens)."""
     n_rows, n_cols = stack.shape
-    ii = np.asarray(rows, np.int64)[:, None] + _BOX_DI  # (K, 9): the boxes' rows and columns
-    jj = np.asarray(cols, np.int64)[:, None] + _BOX_DJ
+    rows, cols = np.asarray(rows, np.int64), np.asarray(cols, np.int64)
+    ii, jj = rows[:, None] + _DI, cols[:, None] + _DJ  # (K, 9): the boxes' rows and columns
     # (as unsigned, a row or column before the first is beyond the last)
     inside = (ii.view(np.uint64) < n_rows) & (jj.view(np.uint64) < n_cols)
     w = stack.ravel().take(np.where(inside, ii * n_cols + jj, 0)).astype(np.float64)
@@ -219,8 +218,8 @@ def refine_peaks(stack: np.ndarray, rows: np.ndarray, cols: np.ndarray
     total = w.sum(axis=1)
     some = total > 0
     safe = np.where(some, total, 1.0)
-    x = np.where(some, (w * ii).sum(axis=1) / safe, ii[:, 4])
-    y = np.where(some, (w * jj).sum(axis=1) / safe, jj[:, 4])
+    x = np.where(some, (w * ii).sum(axis=1) / safe, rows)
+    y = np.where(some, (w * jj).sum(axis=1) / safe, cols)
     return x, y
 
 
