@@ -170,8 +170,7 @@ def predict_field(
     rows_all, units = _bright_stars(catalog, float(mag_limit), band)
     ra_t, dec_t = projection.los_at(los_ra, los_dec, t_ref)
     radius_px = _HALF_DIAGONAL_PX + margin_px + _APPARENT_MARGIN_PX
-    a, d = math.radians(float(ra_t)), math.radians(float(dec_t))
-    boresight = np.array([math.cos(a) * math.cos(d), math.sin(a) * math.cos(d), math.sin(d)])
+    boresight = projection.radec_to_unit(float(ra_t), float(dec_t))
     cos_radius = math.cos(radius_px * instrument.PIXEL_ANGLE_RAD)
     rows = rows_all[np.flatnonzero(units @ boresight >= cos_radius)]
     sub = catalog.subset(rows)

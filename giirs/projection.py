@@ -12,6 +12,8 @@ All angles are degrees; pixel positions are floats in the ``[x, y]`` convention.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from giirs import instrument
@@ -48,6 +50,9 @@ def rotation_matrix(los_ra: float, los_dec: float) -> np.ndarray:
 
 def radec_to_unit(ra: np.ndarray | float, dec: np.ndarray | float) -> np.ndarray:
     """Unit vectors X = [cos a cos d, sin a cos d, sin d] (Section IV-A), shape (..., 3)."""
+    if type(ra) is float and type(dec) is float:  # one direction: math, not six ufunc calls
+        a, d = math.radians(ra), math.radians(dec)
+        return np.array([math.cos(a) * math.cos(d), math.sin(a) * math.cos(d), math.sin(d)])
     a, d = np.radians(ra), np.radians(dec)
     return np.stack(np.broadcast_arrays(np.cos(a) * np.cos(d), np.sin(a) * np.cos(d), np.sin(d)),
                     axis=-1)
