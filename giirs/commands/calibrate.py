@@ -24,7 +24,10 @@ def register(sub: argparse._SubParsersAction) -> None:
              "giirs process --psf",
         description="Fit every star of the sequences with the PSF's x and y widths free and "
         "pool the widths over all of them by their information: the y width, which one "
-        "sequence ties to the y position, is pinned by the stars at every y phase. Writes a "
+        "sequence ties to the y position, is pinned by the stars at every y phase and taken "
+        "to the joint likelihood's maximum by refitting them with the widths held; one width "
+        "when x and y agree within two standard errors, a core + halo when it fits the median "
+        "sequence better. Writes a "
         "versioned, human-readable JSON file naming the model, its parameters and what it was "
         "built from (docs/psf.md). Exit code 0 when written, 1 if fewer than 3 stars could be "
         "fitted, 2 for a usage error.",
