@@ -17,10 +17,12 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import namedtuple
+from collections.abc import Mapping
 
 import numpy as np
 
 from giirs import instrument
+from giirs.epsf import EffectivePsf
 from giirs.geometry import pixel_index
 from giirs.line_fit import MIN_LINE_FRAMES, LineFit, fit_track_lsf
 from giirs.misfit import MISFIT_P_VALUE, noise_test, solve_width_block, width_score, width_z2
@@ -31,8 +33,8 @@ from giirs.track_model import PSF_MODES, TrackModel, psf_parameter_count
 from giirs.track_solver import gauss_newton, step_tolerance
 
 __all__ = ["LineFit", "fit_track_lsf", "PsfFitConfig", "PsfTrackFit", "fit_track_psf",
-           "FIT_ROW_MARGIN_PX", "MIN_LINE_FRAMES", "MISFIT_P_VALUE", "WIDTH_TEST_CHI2",
-           "PSF_MODES"]
+           "track_model", "FIT_ROW_MARGIN_PX", "MIN_LINE_FRAMES", "MISFIT_P_VALUE",
+           "WIDTH_TEST_CHI2", "PSF_MODES"]
 
 #: The PSF fit's rows reach this many pixels further along x than ``half_width``: the spot is
 #: smeared along x by the drift during the exposure.
@@ -86,6 +88,10 @@ class PsfFitConfig:
     halo_sigma_px, halo_weight : float or None, float
         A halo held with the width (``psf_mode="fixed"``, from a core + halo calibration): the
         PSF is (1 - halo_weight) G(sigma_psf) + halo_weight G(halo_sigma_px).
+    epsf : giirs.epsf.EffectivePsf or None
+        An effective PSF held in place of the Gaussian (``psf_mode="fixed"``, from an ePSF
+        calibration): pixel integration and the drift smear are inside it, so ``exposure``
+        does not enter; ``sigma_psf`` is then only the y width the fit's seed is corrected for.
     shot_noise_gain : float or None
         Detector gain, electrons per count: the misfit test's noise variance of a pixel is then
         noise_sigma^2 + (star counts) / gain. None: no shot noise of the star (the simulator's
@@ -119,6 +125,7 @@ class PsfFitConfig:
     halo_test_chi2: float | None = HALO_TEST_CHI2
     halo_sigma_px: float | None = None
     halo_weight: float = 0.0
+    epsf: EffectivePsf | None = None
     shot_noise_gain: float | None = None
     exposure: float | None = None
     half_width: int = 2
@@ -133,6 +140,14 @@ class PsfFitConfig:
             value = getattr(self, name)
             if value is not None and not (isinstance(value, int | float) and value > 0):
                 raise ValueError(f"{name} must be a positive number of pixels, got {value!r}")
+        if self.epsf is not None:
+            if isinstance(self.epsf, Mapping):  # from a configuration's JSON form
+                object.__setattr__(self, "epsf", EffectivePsf.from_dict(self.epsf))
+            if not isinstance(self.epsf, EffectivePsf):
+                raise ValueError(f"epsf must be an EffectivePsf, got {type(self.epsf).__name__}")
+            if self.psf_mode != "fixed":
+                raise ValueError(f"an effective PSF is held: psf_mode must be 'fixed', "
+                                 f"got {self.psf_mode!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -179,6 +194,9 @@ class PsfTrackFit(TrajectoryFit):
     psf_covariance : ndarray, shape (2, 2)
         Covariance of the estimated (sigma_x, sigma_y), pixels^2 (NaN where held); what a
         calibration over many sequences weights each fit's widths by (giirs.psf_calibration).
+    psf_model : str
+        ``"epsf"`` for a fit with an effective PSF held, else "" (the model follows from the
+        halo: ``"gaussian"`` or ``"core_halo"``).
     """
 
     covariance: np.ndarray
@@ -201,6 +219,7 @@ class PsfTrackFit(TrajectoryFit):
     p_width: float = float("nan")
     psf_halo: tuple[float, float] = (float("nan"), float("nan"))
     halo_shape: tuple[np.ndarray, np.ndarray] | None = None
+    psf_model: str = ""
 
     @property
     def misfit(self) -> bool:
@@ -226,7 +245,8 @@ class PsfTrackFit(TrajectoryFit):
             halo["shape"] = {"params": [num(v) for v in self.halo_shape[0]],
                              "covariance": [[num(v) for v in row] for row in self.halo_shape[1]]}
         return {
-            "psf": {"model": "core_halo" if halo else "gaussian", "mode": self.psf_mode, **halo,
+            "psf": {"model": self.psf_model or ("core_halo" if halo else "gaussian"),
+                    "mode": self.psf_mode, **halo,
                     "sigma": num(self.psf_sigma[0]), "sigma_y": num(self.psf_sigma[1]),
                     "sigma_err": num(self.psf_sigma_err[0]),
                     "sigma_y_err": num(self.psf_sigma_err[1]),
@@ -303,6 +323,82 @@ def fit_track_psf(
     -------
     PsfTrackFit
     """
+    model, use, config, box = track_model(cube, times, init, origin=origin,
+                                          noise_sigma=noise_sigma, config=config,
+                                          frames_mask=frames_mask, saturation=saturation,
+                                          y_limits=y_limits)
+    n = cube.shape[0]
+    noise_sigma = model.noise
+    pval = noise_test(cube, origin, box, use, noise_sigma)
+    fit = _fit(model, model.initial([init.x0, init.vx, init.y0, init.vy]), use, config)
+    p_width = float("nan")
+    if model.n_psf and not model.halo and config.width_test_chi2 is not None:
+        # Keep the estimated width only if the data ask for it: the Wald statistic of the
+        # width(s) against the configured ones stands for the chi-square they save (docs/psf.md)
+        z2 = width_z2(fit.p, fit.covariance, model)
+        if z2 < config.width_test_chi2:
+            fixed = dataclasses.replace(config, psf_mode="fixed")
+            held = model.variant(fixed)
+            refit = _fit(held, held_start(fit.p, fit.covariance, model), fit.use, fixed,
+                         refit_outliers=False)
+            fit = refit._replace(nfev=fit.nfev + refit.nfev)
+            # the Wald statistic is the held width's test already (asymptotically the score's)
+            p_width = pval(z2, model.n_psf)
+            model = held
+    fit = _settled(model, fit, config)
+    if (model.n_psf == 0 and model.held_halo is None and model.epsf is None
+            and not np.isfinite(p_width)):
+        # a width held as configured (psf_mode "fixed"): its score test
+        free = dataclasses.replace(config, psf_mode="estimate")
+        p_width = pval(width_score(model.variant(free), fit.p_eval, fit.use,
+                                    config.shot_noise_gain), 1)
+    result = _assemble(model, fit, init.t_ref, n, config, pval, p_width)
+    if (config.psf_mode == "estimate" and config.halo_test_chi2 is not None
+            and result.p_chi2 < MISFIT_P_VALUE):
+        halo_config = dataclasses.replace(config, psf_mode="core_halo",
+                                          sigma_psf=float(result.psf_sigma[0]),
+                                          sigma_y_psf=None)
+        halo_model = model.variant(halo_config)
+        try:
+            halo_fit = _fit(halo_model, halo_model.initial(fit.p[:4]), fit.use, halo_config,
+                            refit_outliers=False)
+            halo = _assemble(halo_model, _settled(halo_model, halo_fit, halo_config),
+                             init.t_ref, n, halo_config, pval)
+        except (ValueError, np.linalg.LinAlgError):  # the single width's fit stands
+            halo = None
+        if halo is not None:
+            shape = halo.psf_halo
+            if (halo.success and result.chi2 - halo.chi2 > config.halo_test_chi2
+                    and 0.0 < shape[1] < 1.0 and shape[0] > halo.psf_sigma[0]):
+                return dataclasses.replace(halo, nfev=halo.nfev + result.nfev)
+    return result
+
+
+def track_model(
+    cube: np.ndarray,
+    times: np.ndarray,
+    init: LineFit,
+    *,
+    origin: tuple[int, int] = (0, 0),
+    noise_sigma: float = 1.0,
+    config: PsfFitConfig = PsfFitConfig(),
+    frames_mask: np.ndarray | None = None,
+    saturation: float | None = None,
+    y_limits: tuple[float, float] | None = None,
+) -> tuple[TrackModel, np.ndarray, PsfFitConfig, tuple[int, int, int, int]]:
+    """The model :func:`fit_track_psf` minimises, on the region it cuts around ``init``
+    (parameters as there): also for a calibration that needs the model's Jacobians.
+
+    Returns
+    -------
+    model : TrackModel
+    frames : ndarray of bool
+        The frames allowed in the fit.
+    config : PsfFitConfig
+        ``config`` with ``exposure`` and ``fit_background="auto"`` settled.
+    box : (int, int, int, int)
+        Detector rows r0..r1 (x) and columns c0..c1 (y) of the region, ends excluded.
+    """
     times = np.asarray(times, dtype=float)
     n = cube.shape[0]
     x_init, y_init = init.at(times)
@@ -334,49 +430,8 @@ def fit_track_psf(
         settled["fit_background"] = region_level_varies(region, pixels, use, noise_sigma)
     if settled:
         config = dataclasses.replace(config, **settled)
-    pval = noise_test(cube, origin, (r0, r1, c0, c1), use, noise_sigma)
     model = TrackModel(region, pixels, r0, c0, times - init.t_ref, config, noise_sigma)
-    fit = _fit(model, model.initial([init.x0, init.vx, init.y0, init.vy]), use, config)
-    p_width = float("nan")
-    if model.n_psf and not model.halo and config.width_test_chi2 is not None:
-        # Keep the estimated width only if the data ask for it: the Wald statistic of the
-        # width(s) against the configured ones stands for the chi-square they save (docs/psf.md)
-        z2 = width_z2(fit.p, fit.covariance, model)
-        if z2 < config.width_test_chi2:
-            fixed = dataclasses.replace(config, psf_mode="fixed")
-            held = model.variant(fixed)
-            refit = _fit(held, held_start(fit.p, fit.covariance, model), fit.use, fixed,
-                         refit_outliers=False)
-            fit = refit._replace(nfev=fit.nfev + refit.nfev)
-            # the Wald statistic is the held width's test already (asymptotically the score's)
-            p_width = pval(z2, model.n_psf)
-            model = held
-    fit = _settled(model, fit, config)
-    if model.n_psf == 0 and model.held_halo is None and not np.isfinite(p_width):
-        # a width held as configured (psf_mode "fixed"): its score test
-        free = dataclasses.replace(config, psf_mode="estimate")
-        p_width = pval(width_score(model.variant(free), fit.p_eval, fit.use,
-                                    config.shot_noise_gain), 1)
-    result = _assemble(model, fit, init.t_ref, n, config, pval, p_width)
-    if (config.psf_mode == "estimate" and config.halo_test_chi2 is not None
-            and result.p_chi2 < MISFIT_P_VALUE):
-        halo_config = dataclasses.replace(config, psf_mode="core_halo",
-                                          sigma_psf=float(result.psf_sigma[0]),
-                                          sigma_y_psf=None)
-        halo_model = model.variant(halo_config)
-        try:
-            halo_fit = _fit(halo_model, halo_model.initial(fit.p[:4]), fit.use, halo_config,
-                            refit_outliers=False)
-            halo = _assemble(halo_model, _settled(halo_model, halo_fit, halo_config),
-                             init.t_ref, n, halo_config, pval)
-        except (ValueError, np.linalg.LinAlgError):  # the single width's fit stands
-            halo = None
-        if halo is not None:
-            shape = halo.psf_halo
-            if (halo.success and result.chi2 - halo.chi2 > config.halo_test_chi2
-                    and 0.0 < shape[1] < 1.0 and shape[0] > halo.psf_sigma[0]):
-                return dataclasses.replace(halo, nfev=halo.nfev + result.nfev)
-    return result
+    return model, use, config, (r0, r1, c0, c1)
 
 
 def held_start(p: np.ndarray, covariance: np.ndarray, model: TrackModel) -> np.ndarray:
@@ -487,4 +542,4 @@ def _assemble(model: TrackModel, fit: _Fit, t_ref: float, n: int, config: PsfFit
     return PsfTrackFit(x0, vx, y0, vy, t_ref, cov_all[:4, :4], amp, bkg, use, chi2,
                        success, int(nfev), message, model.config.psf_mode, widths, errors,
                        chi2_test, int(dof), p_value, psf_cov, p_chi2, p_width, psf_halo=halo,
-                       halo_shape=shape)
+                       halo_shape=shape, psf_model="epsf" if model.epsf is not None else "")

@@ -41,8 +41,14 @@ from typing import Any
 import numpy as np
 from scipy.special import expit  # the logistic function, without exp overflow warnings
 
+from giirs.epsf import gaussian_epsf
 from giirs.noise_stats import temporal_noise_sigma
-from giirs.width_profile import profile_y_width, star_region
+from giirs.width_profile import (
+    MAX_CORRELATION,
+    profile_tilted,
+    profile_y_width,
+    star_region,
+)
 
 __all__ = ["FORMAT_VERSION", "PsfCalibration", "PsfCalibrationError", "build_calibration",
            "pool_widths", "circular_width", "CIRCULAR_TEST_CHI2", "MIN_SEQUENCES"]
@@ -62,6 +68,10 @@ HALO_CHI2_PER_SEQUENCE = 7.6
 #: times worse than the x width (one y phase a sequence), and a y width off by its error
 #: biases the y position of every bright star.
 CIRCULAR_TEST_CHI2 = 4.0
+#: The calibrated Gaussian is tilted (correlated x and y, held as its effective PSF) when the
+#: correlation is more than two standard errors from 0 (its Wald statistic above this), as
+#: for the circular test.
+CORRELATION_TEST_CHI2 = 4.0
 #: Fewest usable fits a calibration is built from: fewer cannot cover the y phases.
 MIN_SEQUENCES = 3
 #: Plausible PSF widths, pixels: beyond them the file is taken as corrupt, not as a PSF.
@@ -96,6 +106,13 @@ class PsfCalibration:
         ``"core_halo"``: (1 - w) G(sigma_x) + w G(halo_sigma), circular (sigma_y = sigma_x).
     halo_sigma, halo_weight : float
         The core + halo's halo width (px) and energy fraction (NaN, 0 for a Gaussian).
+    correlation, correlation_err : float
+        A Gaussian's x-y correlation coefficient (an ellipse at an angle: 0 when the axes
+        are x and y) and its standard error (NaN when not measured).
+    smear_px : float
+        The drift along x during an exposure of the stars it was built from, pixels: a
+        correlated Gaussian is held as its effective PSF (:func:`giirs.epsf.gaussian_epsf`),
+        into which this smear is integrated (NaN when not measured).
     """
 
     sigma_x: float
@@ -110,6 +127,9 @@ class PsfCalibration:
     model: str = "gaussian"
     halo_sigma: float = float("nan")
     halo_weight: float = 0.0
+    correlation: float = 0.0
+    correlation_err: float = float("nan")
+    smear_px: float = float("nan")
 
     def apply(self, config: Any = None) -> Any:
         """The pipeline configuration (default ``PipelineConfig()``) with this PSF in the
@@ -128,7 +148,14 @@ class PsfCalibration:
         from giirs.pipeline import PipelineConfig
 
         config = PipelineConfig() if config is None else config
-        if self.model == "core_halo":
+        if self.model == "gaussian" and self.correlation != 0.0:
+            # the ellipse's tilt is not in the separable Gaussian: its effective PSF is held
+            epsf = gaussian_epsf(self.sigma_x, self.sigma_y, self.correlation, self.smear_px)
+            psf = dataclasses.replace(config.psf, psf_mode="fixed", sigma_psf=self.sigma_x,
+                                      sigma_y_psf=self.sigma_y, sigma_prior_px=None,
+                                      halo_test_chi2=None, halo_sigma_px=None, halo_weight=0.0,
+                                      epsf=epsf)
+        elif self.model == "core_halo":
             psf = dataclasses.replace(config.psf, psf_mode="fixed", sigma_psf=self.sigma_x,
                                       sigma_y_psf=self.sigma_y, halo_sigma_px=self.halo_sigma,
                                       halo_weight=self.halo_weight)
@@ -149,7 +176,10 @@ class PsfCalibration:
             "parameters": {"sigma_x": self.sigma_x, "sigma_y": self.sigma_y,
                            "sigma_x_err": self.sigma_x_err, "sigma_y_err": self.sigma_y_err,
                            **({"halo_sigma": self.halo_sigma, "halo_weight": self.halo_weight}
-                              if self.model == "core_halo" else {})},
+                              if self.model == "core_halo" else {}),
+                           **({"correlation": self.correlation,
+                               "correlation_err": _finite_or_none(self.correlation_err),
+                               "smear_px": self.smear_px} if self.correlation != 0.0 else {})},
             "built_from": {"n_sequences": self.n_sequences, "inputs": list(self.inputs),
                            "created": self.created, "giirs_version": self.giirs_version,
                            "config": dict(self.config)},
@@ -208,7 +238,8 @@ class PsfCalibration:
                    str(built.get("created", "")), str(built.get("giirs_version", "")),
                    dict(config), str(doc["model"]),
                    number("halo_sigma", *SIGMA_RANGE_PX) if halo else float("nan"),
-                   number("halo_weight", 1e-6, 1.0 - 1e-6) if halo else 0.0)
+                   number("halo_weight", 1e-6, 1.0 - 1e-6) if halo else 0.0,
+                   *_correlation_from(params, number, fail))
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> PsfCalibration:
@@ -224,6 +255,25 @@ class PsfCalibration:
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise PsfCalibrationError(f"{path}: cannot read a JSON calibration ({exc})") from None
         return cls.from_dict(doc, str(path))
+
+
+def _finite_or_none(v: float) -> float | None:
+    return float(v) if math.isfinite(v) else None
+
+
+def _correlation_from(params: Mapping[str, Any], number: Any, fail: Any
+                      ) -> tuple[float, float, float]:
+    """(correlation, its error, smear) of a calibration file's parameters (0, NaN, NaN when
+    it has none)."""
+    if "correlation" not in params:
+        return 0.0, float("nan"), float("nan")
+    rho = number("correlation", -MAX_CORRELATION, MAX_CORRELATION)
+    smear = number("smear_px", 0.0, SIGMA_RANGE_PX[1])
+    err = params.get("correlation_err")
+    err = float("nan") if err is None else number("correlation_err", 0.0, 1.0)
+    if rho == 0.0:
+        raise fail("parameters.correlation = 0 is the axis-aligned Gaussian: leave it out")
+    return rho, err, smear
 
 
 def pool_widths(widths: np.ndarray, covariances: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -345,9 +395,34 @@ def build_calibration(sequences: Iterable[Any], config: Any = None, *,
         cov = np.array([[cov[0, 0], 0.0], [0.0, profile[1] ** 2]])  # (the x width held)
     sigma, error, z2 = circular_width(mean, cov)
     if z2 < CIRCULAR_TEST_CHI2:
-        return PsfCalibration(sigma, sigma, error, error, len(widths), **common)
-    return PsfCalibration(float(mean[0]), float(mean[1]), float(np.sqrt(cov[0, 0])),
-                          float(np.sqrt(cov[1, 1])), len(widths), **common)
+        pooled = (sigma, sigma, error, error)
+    else:
+        pooled = (float(mean[0]), float(mean[1]), float(np.sqrt(cov[0, 0])),
+                  float(np.sqrt(cov[1, 1])))
+    names = ("sigma_x", "sigma_y", "sigma_x_err", "sigma_y_err")
+    fields = dict(zip(names, pooled, strict=True))
+    fields.update(_tilt(regions, gauss_config.psf, pooled[0], pooled[1], config.saturation))
+    return PsfCalibration(n_sequences=len(widths), **fields, **common)
+
+
+def _tilt(regions: list, psf: Any, sigma_x: float, sigma_y: float,
+          saturation: float | None) -> dict[str, float]:
+    """The tilted Gaussian where the held fits' chi-square is least
+    (:func:`giirs.width_profile.profile_tilted`), with the smear its effective PSF holds;
+    nothing when the correlation's Wald statistic (rho / its error)^2, the chi-square it saves,
+    is below ``CORRELATION_TEST_CHI2`` (the widths' own refinement, which any PSF's axis-aligned
+    pooling leaves room for, does not count for the tilt)."""
+    smear = float(np.median([abs(r.init.vx) * (psf.exposure or r.exposure) for r in regions]))
+    found = profile_tilted(regions, psf, sigma_x, sigma_y, smear, saturation)
+    if found is None or not (found["correlation"] / found["correlation_err"]) ** 2 \
+            > CORRELATION_TEST_CHI2:  # (a NaN error keeps the Gaussian axis-aligned)
+        return {}
+    out = {"correlation": found["correlation"], "correlation_err": found["correlation_err"],
+           "smear_px": smear, "sigma_x": found["sigma_x"], "sigma_y": found["sigma_y"]}
+    for axis in ("sigma_x", "sigma_y"):
+        if math.isfinite(found[f"{axis}_err"]):
+            out[f"{axis}_err"] = found[f"{axis}_err"]
+    return out
 
 
 def circular_width(mean: np.ndarray, covariance: np.ndarray) -> tuple[float, float, float]:

@@ -112,6 +112,8 @@ class TrackModel:
         self.raw = raw if self.weight is None else raw * self.weight
         self.bounds_r = pixel_edges(r0, n_r)
         self.bounds_c = pixel_edges(c0, n_c)
+        self.rows = np.arange(r0, r0 + n_r, dtype=float)  # pixel centres (DESIGN.md section 1)
+        self.cols = np.arange(c0, c0 + n_c, dtype=float)
         self.tt_all, self.noise = tt, noise
         self.frames = None
         self._configure(config)
@@ -129,8 +131,10 @@ class TrackModel:
         self.held_halo = (None if self.n_psf or config.halo_sigma_px is None
                           or not config.halo_weight > 0
                           else (float(config.halo_sigma_px), float(config.halo_weight)))
+        # an effective PSF held (giirs.epsf): the model is evaluated from it, not the Gaussian
+        self.epsf = config.epsf if self.n_psf == 0 else None
         # a Gaussian: the model and its derivatives are outer products of 1-D profiles
-        self.separable = not self.halo and self.held_halo is None
+        self.separable = not self.halo and self.held_halo is None and self.epsf is None
         self.prior = (None if prior is None or self.n_psf == 0 or self.halo
                       else 1.0 / float(prior))
         self._cache: tuple | None = None
@@ -204,6 +208,15 @@ class TrackModel:
         yc = y0 + vy * tt
         smear = vx * self.config.exposure
         shape = (xc.shape[0], -1)
+        if self.epsf is not None:
+            model, dx, dy = self.epsf.stamps(xc[:, 0], yc[:, 0], self.rows, self.cols)
+            derivs = [dx.reshape(shape), dy.reshape(shape)]
+            model = model.reshape(shape)
+            if self.weight is not None:
+                model *= self.weight
+                for d in derivs:
+                    d *= self.weight
+            return model, tuple(derivs)
         if self.halo:
             return self._core_halo(xc, yc, smear, shape, sx, *self.halo_shape(p))
         if self.held_halo is not None:
@@ -422,7 +435,30 @@ class TrackModel:
     def jacobian(self, p: np.ndarray) -> np.ndarray:
         """Kaufman's variable-projection Jacobian: the derivative of the centred model with the
         linear parameters held, projected off the span of the centred design."""
-        g, (_, model, _, proj, _) = self._model_derivatives(p)
+        g, ev = self._model_derivatives(p)
+        jac = self.project(g, ev)
+        if self.prior is None:
+            return jac
+        rows = np.zeros((self.n_psf, self.n_params))
+        rows[:, 4:] = np.diag(np.asarray(self.sigma_fixed[: self.n_psf]) * self.prior)
+        return np.vstack([jac, rows])
+
+    def project(self, g: np.ndarray, ev: tuple | None = None, p: np.ndarray | None = None
+                ) -> np.ndarray:
+        """Columns of Kaufman's Jacobian for model derivatives ``g`` (q, n, K) taken with the
+        amplitudes held, A_i dP_i/dtheta (uncentred, zero off the fitted pixels): centred,
+        background offsets removed, projected off the design's span, in noise units. Also
+        for parameters the model does not hold itself (a calibration's PSF shape, pooled over
+        many stars). ``ev`` is the evaluation of :meth:`residual_matrix` (or give ``p``).
+
+        Returns
+        -------
+        ndarray, shape (n K, q)
+        """
+        if ev is None:
+            ev = self.residual_matrix(p)
+        _, model, _, proj, _ = ev
+        g = np.array(g, float)
         n = model.shape[0]
         if self.background:  # H g and H P
             ones = np.ones(model.shape[1]) if self.weight is None else self.weight
@@ -430,17 +466,12 @@ class TrackModel:
             g -= (g.sum(axis=2) * (1.0 / k))[:, :, None] * ones
             model = model - (proj.sums * (1.0 / k))[:, None] * ones
         g -= g.sum(axis=1, keepdims=True) * (1.0 / n)
-        w = proj.again(np.einsum("ik,qik->qi", model, g).T).T  # (n_params, n)
+        w = proj.again(np.einsum("ik,qik->qi", model, g).T).T  # (q, n)
         fitted = w[:, :, None] * model
         fitted -= fitted.sum(axis=1, keepdims=True) * (1.0 / n)
         g -= fitted
         g *= -1.0 / self.noise
-        jac = g.reshape(self.n_params, -1).T
-        if self.prior is None:
-            return jac
-        rows = np.zeros((self.n_psf, self.n_params))
-        rows[:, 4:] = np.diag(np.asarray(self.sigma_fixed[: self.n_psf]) * self.prior)
-        return np.vstack([jac, rows])
+        return g.reshape(g.shape[0], -1).T
 
     def frame_chi2(self, p: np.ndarray) -> np.ndarray:
         """Reduced chi-square of every frame (NaN for frames not selected)."""

@@ -26,7 +26,9 @@ from giirs.geometry import on_detector
 from giirs.noise_stats import temporal_noise_sigma
 from giirs.tracks import roi_for_track
 
-__all__ = ["StarRegion", "star_region", "summed_chi2", "profile_y_width",
+__all__ = ["StarRegion", "star_region", "summed_chi2", "profile_y_width", "parabola_minimum",
+           "profile_tilted", "CORRELATION_STEP", "MAX_CORRELATION", "WIDTH_STEP_PX",
+           "TILT_ROUNDS",
            "PROFILE_MAX_MOVES", "PROFILE_STEP_TOLERANCE"]
 
 #: Parabolas tried before the profile gives up (its minimum not between its three widths):
@@ -36,6 +38,16 @@ PROFILE_MAX_MOVES = 6
 #: standard error (the pipeline's 0.05 leaves a chi-square error of up to ~0.25 a star, which
 #: summed over the stars would blur a parabola whose unit is one).
 PROFILE_STEP_TOLERANCE = 1e-3
+#: First step of the correlation's profile: a few standard errors of it for a day's stars.
+CORRELATION_STEP = 0.05
+#: Correlations beyond this are not searched: the ellipse would be a line.
+MAX_CORRELATION = 0.9
+#: First step of a tilted Gaussian's widths in their profiles, pixels: the axis-aligned widths
+#: of an ellipse at an angle are a few thousandths of a pixel off.
+WIDTH_STEP_PX = 0.002
+#: Rounds of the widths' and the correlation's profiles in turn (the second moves them by a
+#: tenth of the first's steps on the test ellipse, docs/psf_mismatch.md).
+TILT_ROUNDS = 2
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -107,6 +119,33 @@ def summed_chi2(regions: Seq[StarRegion], psf: PsfFitConfig,
     return total
 
 
+def parabola_minimum(chi2, centre: float, step: float, lower: float = -math.inf,
+                     upper: float = math.inf) -> tuple[float, float] | None:
+    """Where a chi-square function of one parameter is least, by parabolas through three
+    values ``step`` apart, moved (at most two steps at a time) until the minimum lies between
+    them.
+
+    Returns
+    -------
+    (float, float) or None
+        The minimum and sqrt(2 / curvature), where the chi-square has grown by one; None when
+        no parabola has its minimum between its three values within :data:`PROFILE_MAX_MOVES`
+        moves, or a value would leave (lower, upper).
+    """
+    for _ in range(PROFILE_MAX_MOVES):
+        if centre - step <= lower or centre + step >= upper:
+            return None
+        a, b, c = chi2(centre - step), chi2(centre), chi2(centre + step)
+        second = a - 2.0 * b + c
+        if not (math.isfinite(second) and second > 0):
+            return None
+        vertex = 0.5 * step * (a - c) / second  # offset of the parabola's minimum
+        if abs(vertex) <= step:
+            return centre + vertex, step * math.sqrt(2.0 / second)
+        centre += math.copysign(2.0 * step, vertex)
+    return None
+
+
 def profile_y_width(regions: Seq[StarRegion], psf: PsfFitConfig, sigma_y: float, error: float,
                     saturation: float | None = None) -> tuple[float, float] | None:
     """The y width where the summed chi-square of the held fits is least, and its error.
@@ -137,16 +176,60 @@ def profile_y_width(regions: Seq[StarRegion], psf: PsfFitConfig, sigma_y: float,
             memo[s] = summed_chi2(regions, dataclasses.replace(psf, sigma_y_psf=s), saturation)
         return memo[s]
 
-    centre, step = sigma_y, error
-    for _ in range(PROFILE_MAX_MOVES):
-        if centre - step <= 0:
-            return None
-        a, b, c = chi2(centre - step), chi2(centre), chi2(centre + step)
-        second = a - 2.0 * b + c
-        if not (math.isfinite(second) and second > 0):
-            return None
-        vertex = 0.5 * step * (a - c) / second  # offset of the parabola's minimum
-        if abs(vertex) <= step:
-            return centre + vertex, step * math.sqrt(2.0 / second)
-        centre += math.copysign(2.0 * step, vertex)  # at most two steps a move
-    return None
+    return parabola_minimum(chi2, sigma_y, error, lower=0.0)
+
+
+def profile_tilted(regions: Seq[StarRegion], psf: PsfFitConfig, sigma_x: float,
+                   sigma_y: float, smear_px: float, saturation: float | None = None,
+                   width_step: float = WIDTH_STEP_PX) -> dict[str, float] | None:
+    """A tilted Gaussian PSF (correlated x and y: an ellipse at an angle) where the summed
+    chi-square of the held fits is least, each fit holding the Gaussian's effective PSF
+    (:func:`giirs.epsf.gaussian_epsf`).
+
+    An axis-aligned Gaussian leaves an ellipse's tilt out: the y profile then depends on the
+    x phase, which the drift samples within every sequence, so the tilt is known from the
+    data where a free y profile is not. The correlation is found first, with the widths the
+    axis-aligned pooling gave; then the x width, the y width and the correlation in turn
+    (:func:`parabola_minimum` of each, the others held), ``TILT_ROUNDS`` times, since the
+    axis-aligned widths are those of a wrong model.
+
+    Returns
+    -------
+    dict or None
+        ``sigma_x``, ``sigma_y``, ``correlation`` and their standard errors (``*_err``,
+        each with the others held), and ``chi2_saved`` against the axis-aligned Gaussian of
+        the starting widths; None when the first profile of the correlation finds no minimum.
+    """
+    from giirs.epsf import gaussian_epsf
+
+    if not regions:
+        return None
+    memo: dict[tuple[float, float, float], float] = {}
+
+    def chi2(sx: float, sy: float, rho: float) -> float:
+        key = (float(sx), float(sy), float(rho))
+        if key not in memo:
+            held = dataclasses.replace(psf, psf_mode="fixed", epsf=gaussian_epsf(*key, smear_px))
+            memo[key] = summed_chi2(regions, held, saturation)
+        return memo[key]
+
+    p = {"sigma_x": float(sigma_x), "sigma_y": float(sigma_y), "correlation": 0.0}
+    errors: dict[str, float] = {}
+    order = ["correlation"] + ["sigma_x", "sigma_y", "correlation"] * TILT_ROUNDS
+    for k, name in enumerate(order):
+        def along(value: float, name: str = name) -> float:
+            return chi2(**{"sx": p["sigma_x"], "sy": p["sigma_y"], "rho": p["correlation"],
+                           **{{"sigma_x": "sx", "sigma_y": "sy", "correlation": "rho"}[name]:
+                              value}})
+
+        limits = (-MAX_CORRELATION, MAX_CORRELATION) if name == "correlation" else (0.0, np.inf)
+        step = CORRELATION_STEP if name == "correlation" else width_step
+        found = parabola_minimum(along, p[name], step, *limits)
+        if found is None:
+            if k == 0:
+                return None
+            continue
+        p[name], errors[name] = found
+    saved = chi2(float(sigma_x), float(sigma_y), 0.0) - chi2(p["sigma_x"], p["sigma_y"],
+                                                              p["correlation"])
+    return {**p, **{f"{n}_err": errors.get(n, float("nan")) for n in p}, "chi2_saved": saved}
