@@ -6,7 +6,8 @@ of a daytime sequence of the paper's schedule (``paper_day_sequence``, 2017-04-1
 its stray light changing over the sequence) fitted with the per-frame background offsets
 (``fit_background=True``, what ``"auto"`` turns on when the region's frame levels vary), the
 median time per star of ``fit_track_psf`` with the width held (``psf_mode="fixed"``),
-estimated with the model choice (the default), estimated always, and both widths estimated;
+estimated with the model choice (the default), estimated always, both widths estimated, and
+an effective PSF held (what a tilted or radial calibration runs);
 the calls take turns, so a slow spell of the machine weighs on all alike. Goal printed beside:
 the fit with PSF estimation <= 2 ms per star (the single stars).
 
@@ -26,6 +27,7 @@ import dataclasses  # noqa: E402
 from bench_pipeline import interleaved_ms, pin_one_core  # noqa: E402 (this folder)
 
 from giirs import instrument  # noqa: E402
+from giirs.epsf import gaussian_epsf  # noqa: E402
 from giirs.fit import PsfFitConfig, fit_track_psf  # noqa: E402
 from giirs.noise_stats import estimate_pixel_noise  # noqa: E402
 from giirs.pipeline import PipelineConfig, measure_track, psf_seed  # noqa: E402
@@ -40,6 +42,11 @@ CONFIGS = {
     "estimate (default)": PsfFitConfig(),
     "estimate, no choice": PsfFitConfig(width_test_chi2=None),
     "estimate_xy": PsfFitConfig(psf_mode="estimate_xy", width_test_chi2=None),
+    # a calibrated tilted or radial PSF, held as its effective PSF (giirs.epsf): the cost of
+    # its B-spline stamps against the closed-form Gaussian's
+    "effective PSF held": PsfFitConfig(psf_mode="fixed", epsf=gaussian_epsf(
+        instrument.PSF_SIGMA_PX, instrument.PSF_SIGMA_PX, 0.0,
+        float(instrument.drift_velocity(0.0)) / instrument.FRAME_RATE_HZ)),
 }
 
 

@@ -346,7 +346,7 @@ def _box(image: np.ndarray, width: float, step: float, axis: int) -> np.ndarray:
     return at(centres + half) - at(centres - half)
 
 
-@functools.lru_cache(maxsize=32)
+@functools.lru_cache(maxsize=64)  # a radial profile's 12 rungs and a tilt's profile
 def gaussian_epsf(sigma_x: float, sigma_y: float, correlation: float, smear_px: float
                   ) -> EffectivePsf:
     """The effective PSF of a Gaussian with correlated x and y: an ellipse at any angle.

@@ -43,11 +43,19 @@ from scipy.special import expit  # the logistic function, without exp overflow w
 
 from giirs.epsf import gaussian_epsf
 from giirs.noise_stats import temporal_noise_sigma
+from giirs.radial_profile import (
+    MAX_WEIGHT,
+    RADIAL_WIDTHS_PX,
+    fit_radial_profile,
+    mixture_epsf,
+    start_weights,
+)
 from giirs.width_profile import (
     MAX_CORRELATION,
     profile_tilted,
     profile_y_width,
     star_region,
+    summed_chi2,
 )
 
 __all__ = ["FORMAT_VERSION", "PsfCalibration", "PsfCalibrationError", "build_calibration",
@@ -55,8 +63,9 @@ __all__ = ["FORMAT_VERSION", "PsfCalibration", "PsfCalibrationError", "build_cal
 
 #: Version of the calibration file format; :meth:`PsfCalibration.load` refuses others.
 FORMAT_VERSION = 1
-#: Models a calibration file may name: x and y Gaussian widths; a circular core + halo.
-MODELS = ("gaussian", "core_halo")
+#: Models a calibration file may name: x and y Gaussian widths (and their correlation); a
+#: circular core + halo; a circular radial profile (a sum of Gaussians, giirs.radial_profile).
+MODELS = ("gaussian", "core_halo", "radial")
 #: The core + halo is the calibrated model when its fits lower the chi-square below the
 #: Gaussian fits' by more than this in the median sequence: the Bayesian criterion, ln(2000),
 #: of its one more parameter in each sequence's ~2000 pixel values (the median, not the mean:
@@ -72,6 +81,8 @@ CIRCULAR_TEST_CHI2 = 4.0
 #: correlation is more than two standard errors from 0 (its Wald statistic above this), as
 #: for the circular test.
 CORRELATION_TEST_CHI2 = 4.0
+#: Fewest stars a radial profile is fitted to: its 11 free weights need many y phases.
+MIN_RADIAL_STARS = 10
 #: Fewest usable fits a calibration is built from: fewer cannot cover the y phases.
 MIN_SEQUENCES = 3
 #: Plausible PSF widths, pixels: beyond them the file is taken as corrupt, not as a PSF.
@@ -130,6 +141,44 @@ class PsfCalibration:
     correlation: float = 0.0
     correlation_err: float = float("nan")
     smear_px: float = float("nan")
+    radial_widths: tuple[float, ...] = ()
+    radial_weights: tuple[float, ...] = ()
+
+    @property
+    def n_parameters(self) -> int:
+        """Shape parameters of the model (the Bayesian criterion's count)."""
+        if self.model == "radial":
+            return len(self.radial_weights) - 1
+        if self.model == "core_halo":
+            return 3
+        return (1 if self.sigma_x == self.sigma_y else 2) + (self.correlation != 0.0)
+
+    def profile(self) -> Any:
+        """The circular profile f(r) per px^2 of a Gaussian (its geometric-mean width), a
+        core + halo or a radial profile."""
+        def gauss(r: np.ndarray, s: float) -> np.ndarray:
+            return np.exp(-0.5 * (r / s) ** 2) / (2 * np.pi * s * s)
+
+        if self.model == "radial":
+            return lambda r: sum(w * gauss(r, s) for w, s in
+                                 zip(self.radial_weights, self.radial_widths, strict=True))
+        if self.model == "core_halo":
+            return lambda r: ((1 - self.halo_weight) * gauss(r, self.sigma_x)
+                              + self.halo_weight * gauss(r, self.halo_sigma))
+        return lambda r: gauss(r, math.sqrt(self.sigma_x * self.sigma_y))
+
+    def describe(self) -> str:
+        """One line: the model and its parameters."""
+        text = (f"{self.model}, sigma_x = {self.sigma_x:.4f} +- {self.sigma_x_err:.4f} px, "
+                f"sigma_y = {self.sigma_y:.4f} +- {self.sigma_y_err:.4f} px")
+        if self.model == "core_halo":
+            text += f", halo {self.halo_sigma:.4f} px holding {self.halo_weight:.3f}"
+        if self.correlation != 0.0:
+            text += f", x-y correlation {self.correlation:.4f} +- {self.correlation_err:.4f}"
+        if self.model == "radial":
+            text += (f", {len(self.radial_weights)} Gaussians of "
+                     f"{self.radial_widths[0]:g}-{self.radial_widths[-1]:g} px")
+        return text
 
     def apply(self, config: Any = None) -> Any:
         """The pipeline configuration (default ``PipelineConfig()``) with this PSF in the
@@ -148,7 +197,13 @@ class PsfCalibration:
         from giirs.pipeline import PipelineConfig
 
         config = PipelineConfig() if config is None else config
-        if self.model == "gaussian" and self.correlation != 0.0:
+        if self.model == "radial":
+            epsf = mixture_epsf(self.radial_weights, self.smear_px, self.radial_widths)
+            psf = dataclasses.replace(config.psf, psf_mode="fixed", sigma_psf=self.sigma_x,
+                                      sigma_y_psf=self.sigma_y, sigma_prior_px=None,
+                                      halo_test_chi2=None, halo_sigma_px=None, halo_weight=0.0,
+                                      epsf=epsf)
+        elif self.model == "gaussian" and self.correlation != 0.0:
             # the ellipse's tilt is not in the separable Gaussian: its effective PSF is held
             epsf = gaussian_epsf(self.sigma_x, self.sigma_y, self.correlation, self.smear_px)
             psf = dataclasses.replace(config.psf, psf_mode="fixed", sigma_psf=self.sigma_x,
@@ -177,6 +232,9 @@ class PsfCalibration:
                            "sigma_x_err": self.sigma_x_err, "sigma_y_err": self.sigma_y_err,
                            **({"halo_sigma": self.halo_sigma, "halo_weight": self.halo_weight}
                               if self.model == "core_halo" else {}),
+                           **({"radial_widths": list(self.radial_widths),
+                               "radial_weights": list(self.radial_weights),
+                               "smear_px": self.smear_px} if self.model == "radial" else {}),
                            **({"correlation": self.correlation,
                                "correlation_err": _finite_or_none(self.correlation_err),
                                "smear_px": self.smear_px} if self.correlation != 0.0 else {})},
@@ -232,7 +290,7 @@ class PsfCalibration:
         if not isinstance(config, Mapping):
             raise fail("built_from.config must be an object")
         halo = doc["model"] == "core_halo"
-        return cls(number("sigma_x", *SIGMA_RANGE_PX), number("sigma_y", *SIGMA_RANGE_PX),
+        calibration = cls(number("sigma_x", *SIGMA_RANGE_PX), number("sigma_y", *SIGMA_RANGE_PX),
                    number("sigma_x_err", 0.0, SIGMA_RANGE_PX[1]),
                    number("sigma_y_err", 0.0, SIGMA_RANGE_PX[1]), n, tuple(inputs),
                    str(built.get("created", "")), str(built.get("giirs_version", "")),
@@ -240,6 +298,11 @@ class PsfCalibration:
                    number("halo_sigma", *SIGMA_RANGE_PX) if halo else float("nan"),
                    number("halo_weight", 1e-6, 1.0 - 1e-6) if halo else 0.0,
                    *_correlation_from(params, number, fail))
+        if doc["model"] == "radial":
+            smear, widths, weights = _radial_from(params, fail)
+            calibration = dataclasses.replace(calibration, smear_px=smear,
+                                              radial_widths=widths, radial_weights=weights)
+        return calibration
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> PsfCalibration:
@@ -274,6 +337,28 @@ def _correlation_from(params: Mapping[str, Any], number: Any, fail: Any
     if rho == 0.0:
         raise fail("parameters.correlation = 0 is the axis-aligned Gaussian: leave it out")
     return rho, err, smear
+
+
+def _radial_from(params: Mapping[str, Any], fail: Any
+                 ) -> tuple[float, tuple[float, ...], tuple[float, ...]]:
+    """(smear, widths, weights) of a radial profile in a calibration file's parameters."""
+    widths, weights = params.get("radial_widths"), params.get("radial_weights")
+    for key, values in (("radial_widths", widths), ("radial_weights", weights)):
+        if not isinstance(values, list) or not 2 <= len(values) <= 30 or any(
+                isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v)
+                for v in values):
+            raise fail(f"parameters.{key} must be a list of 2-30 finite numbers")
+    if len(widths) != len(weights):
+        raise fail("parameters.radial_widths and radial_weights must have one entry each")
+    if not all(SIGMA_RANGE_PX[0] <= v <= SIGMA_RANGE_PX[1] for v in widths):
+        raise fail(f"parameters.radial_widths must be within {SIGMA_RANGE_PX} px")
+    if max(abs(v) for v in weights) > MAX_WEIGHT or abs(sum(weights) - 1.0) > 1e-6:
+        raise fail(f"parameters.radial_weights must sum to 1, each within +-{MAX_WEIGHT:g}")
+    if not isinstance(params.get("smear_px"), int | float) or isinstance(params["smear_px"], bool) \
+            or not 0.0 <= params["smear_px"] <= SIGMA_RANGE_PX[1]:
+        raise fail("parameters.smear_px must be a number of pixels, 0-5")
+    return (float(params["smear_px"]), tuple(float(v) for v in widths),
+            tuple(float(v) for v in weights))
 
 
 def pool_widths(widths: np.ndarray, covariances: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -385,8 +470,10 @@ def build_calibration(sequences: Iterable[Any], config: Any = None, *,
         core, halo_s = float(np.exp(theta[0])), float(np.exp(theta[1]))
         w = float(expit(theta[2]))
         core_err = core * float(np.sqrt(tcov[0, 0]))
-        return PsfCalibration(core, core, core_err, core_err, len(shapes), model="core_halo",
-                              halo_sigma=halo_s, halo_weight=w, **common)
+        parametric = PsfCalibration(core, core, core_err, core_err, len(shapes),
+                                    model="core_halo", halo_sigma=halo_s, halo_weight=w,
+                                    **common)
+        return _radial_choice(parametric, regions, gauss_config.psf, config)
     # the y width where the joint likelihood is greatest (the pooling is one step towards it)
     profile = profile_y_width(regions, dataclasses.replace(gauss_config.psf, sigma_psf=mean[0]),
                               float(mean[1]), float(np.sqrt(cov[1, 1])), config.saturation)
@@ -399,10 +486,41 @@ def build_calibration(sequences: Iterable[Any], config: Any = None, *,
     else:
         pooled = (float(mean[0]), float(mean[1]), float(np.sqrt(cov[0, 0])),
                   float(np.sqrt(cov[1, 1])))
-    names = ("sigma_x", "sigma_y", "sigma_x_err", "sigma_y_err")
-    fields = dict(zip(names, pooled, strict=True))
+    keys = ("sigma_x", "sigma_y", "sigma_x_err", "sigma_y_err")
+    fields = dict(zip(keys, pooled, strict=True))
     fields.update(_tilt(regions, gauss_config.psf, pooled[0], pooled[1], config.saturation))
-    return PsfCalibration(n_sequences=len(widths), **fields, **common)
+    parametric = PsfCalibration(n_sequences=len(widths), **fields, **common)
+    if parametric.correlation != 0.0:  # a tilted ellipse: not circular, no radial profile
+        return parametric
+    return _radial_choice(parametric, regions, gauss_config.psf, config)
+
+
+def _radial_choice(parametric: PsfCalibration, regions: list, psf: Any, config: Any
+                   ) -> PsfCalibration:
+    """The radial profile (:mod:`giirs.radial_profile`, started from the parametric
+    calibration's profile) instead of the parametric calibration when the Bayesian criterion
+    prefers it: the held fits' summed chi-square lower by more than ln(n) for each of its
+    extra parameters (n the pixel values)."""
+    if len(regions) < MIN_RADIAL_STARS:
+        return parametric
+    smear = _smear(regions, psf)
+    found = fit_radial_profile(regions, psf, start_weights(parametric.profile()), smear,
+                               config.saturation)
+    if found is None:
+        return parametric
+    chi2 = summed_chi2(regions, parametric.apply(config).psf, config.saturation)
+    extra = len(RADIAL_WIDTHS_PX) - 1 - parametric.n_parameters
+    if not chi2 - found.chi2 > extra * math.log(found.n_values):
+        return parametric
+    return dataclasses.replace(parametric, model="radial", halo_sigma=float("nan"),
+                               halo_weight=0.0, radial_widths=RADIAL_WIDTHS_PX,
+                               radial_weights=tuple(float(w) for w in found.weights),
+                               smear_px=smear)
+
+
+def _smear(regions: list, psf: Any) -> float:
+    """The stars' median drift along x during an exposure, pixels."""
+    return float(np.median([abs(r.init.vx) * (psf.exposure or r.exposure) for r in regions]))
 
 
 def _tilt(regions: list, psf: Any, sigma_x: float, sigma_y: float,
@@ -412,7 +530,7 @@ def _tilt(regions: list, psf: Any, sigma_x: float, sigma_y: float,
     nothing when the correlation's Wald statistic (rho / its error)^2, the chi-square it saves,
     is below ``CORRELATION_TEST_CHI2`` (the widths' own refinement, which any PSF's axis-aligned
     pooling leaves room for, does not count for the tilt)."""
-    smear = float(np.median([abs(r.init.vx) * (psf.exposure or r.exposure) for r in regions]))
+    smear = _smear(regions, psf)
     found = profile_tilted(regions, psf, sigma_x, sigma_y, smear, saturation)
     if found is None or not (found["correlation"] / found["correlation_err"]) ** 2 \
             > CORRELATION_TEST_CHI2:  # (a NaN error keeps the Gaussian axis-aligned)

@@ -1,10 +1,11 @@
 """``giirs calibrate INPUTS... --out psf.json``: a PSF calibration from many sequences.
 
 Reads the sequences (files, folders, patterns, list files: ``giirs.batch.find_sequences``),
-fits each one's stars with both PSF widths free and pools the widths by their information
-(``giirs.psf_calibration``; no ground truth needed), and writes the calibration file that
-``giirs process --psf FILE`` applies. Files that break the input contract are skipped with one
-line each. Exit code 0 when written, 1 when too few stars could be fitted, 2 for a usage error.
+fits each one's stars with both PSF widths free, pools the widths by their information and
+chooses the PSF model (``giirs.psf_calibration``; no ground truth needed), and writes the
+calibration file that ``giirs process --psf FILE`` applies. Files that break the input
+contract are skipped with one line each. Exit code 0 when written, 1 when too few stars could
+be fitted, 2 for a usage error.
 """
 
 from __future__ import annotations
@@ -27,7 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "sequence ties to the y position, is pinned by the stars at every y phase and taken "
         "to the joint likelihood's maximum by refitting them with the widths held; one width "
         "when x and y agree within two standard errors, a core + halo when it fits the median "
-        "sequence better. Writes a "
+        "sequence better, a tilted ellipse (x-y correlation) when the held fits ask for it, "
+        "and a circular radial profile of any shape (a sum of 12 Gaussians, an Airy ring "
+        "included) when the Bayesian criterion prefers it. Writes a "
         "versioned, human-readable JSON file naming the model, its parameters and what it was "
         "built from (docs/psf.md). Exit code 0 when written, 1 if fewer than 3 stars could be "
         "fitted, 2 for a usage error.",
@@ -70,10 +73,6 @@ def run(args: argparse.Namespace) -> int:
         return 1
     calibration = dataclasses.replace(calibration, inputs=tuple(names))  # file names, not SEQIDs
     calibration.save(args.out)
-    halo = (f", halo {calibration.halo_sigma:.4f} px holding {calibration.halo_weight:.3f}"
-            if calibration.model == "core_halo" else "")
-    print(f"{args.out}: {calibration.model}, sigma_x = {calibration.sigma_x:.4f} +- "
-          f"{calibration.sigma_x_err:.4f} px, sigma_y = {calibration.sigma_y:.4f} +- "
-          f"{calibration.sigma_y_err:.4f} px{halo} from {calibration.n_sequences} stars of "
+    print(f"{args.out}: {calibration.describe()} from {calibration.n_sequences} stars of "
           f"{len(names)} sequences")
     return 0

@@ -1,0 +1,99 @@
+"""The radial-profile calibration (giirs.radial_profile): a circular PSF as a sum of Gaussians.
+
+Truths: the closed-form Gaussian for the ladder's reach; the effective PSF rendered from the
+profile's own intensity (a second code path) for the linear mixture; and obstructed Airy
+tracks rendered by brute force (tests/psf_render.py, which does not call giirs) for the
+calibration, whose stars' true positions are known.
+"""
+
+import json
+
+import numpy as np
+import pytest
+from psf_render import SHAPE, TIMES, airy, render_track
+
+from giirs import instrument
+from giirs.epsf import EffectivePsf
+from giirs.pipeline import PipelineConfig, process
+from giirs.psf_calibration import PsfCalibration, PsfCalibrationError, build_calibration
+from giirs.radial_profile import RADIAL_WIDTHS_PX, mixture_epsf, start_weights
+from giirs.sequence import Sequence
+
+
+def _gauss(r, s):
+    return np.exp(-0.5 * (r / s) ** 2) / (2 * np.pi * s * s)
+
+
+def test_a_gaussian_between_two_rungs_is_a_sum_of_the_ladder():
+    r = np.linspace(0.0, 4.0, 401)
+    for sigma in (0.2, 0.3, 0.45):
+        w = start_weights(lambda x, s=sigma: _gauss(x, s))
+        assert w.sum() == pytest.approx(1.0, abs=1e-12)
+        fitted = sum(wj * _gauss(r, s) for wj, s in zip(w, RADIAL_WIDTHS_PX, strict=True))
+        assert np.abs(fitted - _gauss(r, sigma)).max() < 1e-3 * _gauss(0.0, sigma)
+
+
+def test_the_mixtures_effective_psf_is_that_of_its_intensity():
+    w = np.array([0.0, 0.2, 0.5, 0.6, -0.4, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    w[-1] = 1.0 - w[:-1].sum()
+    smear = 0.43
+    mixed = mixture_epsf(w, smear)
+    direct = EffectivePsf.from_intensity(
+        lambda u, v: sum(wj * _gauss(np.hypot(u, v), s)
+                         for wj, s in zip(w, RADIAL_WIDTHS_PX, strict=True)), smear)
+    assert mixed.integral() == pytest.approx(1.0, abs=1e-6)
+    assert mixed.array == pytest.approx(direct.array, abs=1e-9)
+    with pytest.raises(ValueError, match="weights"):
+        mixture_epsf(w[:-1], smear)
+
+
+def _airy_sequences(n, sigma_n=2.0, seed=7):
+    rng = np.random.default_rng(seed)
+    bg = 200.0 + 3.0 * rng.standard_normal((256, 330))
+    density = airy(0.87, 0.35)
+    energy = float(instrument.star_energy(4.5))
+    out, truth = [], []
+    for k in range(n):
+        x_local, y_local = 14.0 + rng.uniform(), 5.0 + (k + rng.uniform()) / n - 0.5
+        stamp = render_track(x_local, y_local, energy, density, n_sub=10, n_t=6)
+        frames = np.broadcast_to(bg, (24, 256, 330)).copy()
+        frames[:, 106:106 + SHAPE[0], 160:160 + SHAPE[1]] += stamp
+        frames += sigma_n * rng.standard_normal(frames.shape)
+        out.append(Sequence(np.round(frames).astype(np.uint16), TIMES.copy(), 90.0, 0.0,
+                            "2017-04-12T04:00:00", seq_id=f"airy_{k:02d}"))
+        truth.append(160 + y_local)
+    return out, truth
+
+
+def test_an_airy_pattern_is_calibrated_as_a_radial_profile_and_its_y_error_goes(tmp_path):
+    """12 brute-force obstructed Airy sequences: the criterion takes the radial profile over
+    the core + halo, its ring appears as a negative weight, and on 8 other sequences the
+    calibrated y errors fall well below the per-sequence estimate's."""
+    cal = build_calibration(_airy_sequences(12)[0])
+    assert cal.model == "radial", cal.describe()
+    assert min(cal.radial_weights) < 0 and sum(cal.radial_weights) == pytest.approx(1.0)
+    assert cal.smear_px == pytest.approx(float(instrument.drift_velocity(0.0)) / 3.0, rel=0.01)
+    errors = {"estimate": [], "radial": []}
+    seqs, truth = _airy_sequences(8, seed=8)
+    for seq, y_true in zip(seqs, truth, strict=True):
+        for name, config in (("estimate", PipelineConfig()), ("radial", cal.apply())):
+            star = process(seq, config).stars[0]
+            errors[name].append(star.fit.y0 - y_true)
+            if name == "radial":
+                assert star.extra["psf"]["model"] == "epsf"
+                assert star.extra["misfit"]["flagged"] is False
+    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in errors.items()}
+    # (seen: 0.0018 against 0.0069 px in the calibration's own sequences)
+    assert rms["radial"] < 0.4 * rms["estimate"] and rms["radial"] < 3e-3, rms
+    # the file keeps the profile; a profile that does not sum to one is refused
+    path = cal.save(tmp_path / "psf.json")
+    loaded = PsfCalibration.load(path)
+    assert loaded.radial_weights == cal.radial_weights and loaded.smear_px == cal.smear_px
+    assert loaded.apply() == cal.apply()
+    doc = json.loads(path.read_text())
+    doc["parameters"]["radial_weights"][0] += 0.1
+    with pytest.raises(PsfCalibrationError, match="sum to 1"):
+        PsfCalibration.from_dict(doc, "psf.json")
+    doc["parameters"]["radial_weights"] = doc["parameters"]["radial_weights"][:-1]
+    with pytest.raises(PsfCalibrationError, match="one entry each"):
+        PsfCalibration.from_dict(doc, "psf.json")
