@@ -27,7 +27,7 @@ import dataclasses  # noqa: E402
 from bench_pipeline import interleaved_ms, pin_one_core  # noqa: E402 (this folder)
 
 from giirs import instrument  # noqa: E402
-from giirs.epsf import gaussian_epsf  # noqa: E402
+from giirs.epsf import HeldPsf  # noqa: E402
 from giirs.fit import PsfFitConfig, fit_track_psf  # noqa: E402
 from giirs.noise_stats import estimate_pixel_noise  # noqa: E402
 from giirs.pipeline import PipelineConfig, measure_track, psf_seed  # noqa: E402
@@ -44,9 +44,9 @@ CONFIGS = {
     "estimate_xy": PsfFitConfig(psf_mode="estimate_xy", width_test_chi2=None),
     # a calibrated tilted or radial PSF, held as its effective PSF (giirs.epsf): the cost of
     # its B-spline stamps against the closed-form Gaussian's
-    "effective PSF held": PsfFitConfig(psf_mode="fixed", epsf=gaussian_epsf(
-        instrument.PSF_SIGMA_PX, instrument.PSF_SIGMA_PX, 0.0,
-        float(instrument.drift_velocity(0.0)) / instrument.FRAME_RATE_HZ)),
+    "effective PSF held": PsfFitConfig(psf_mode="fixed", epsf=HeldPsf(
+        "gaussian", float(instrument.drift_velocity(0.0)) / instrument.FRAME_RATE_HZ,
+        instrument.PSF_SIGMA_PX, instrument.PSF_SIGMA_PX, 0.0)),
 }
 
 

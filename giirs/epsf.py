@@ -30,12 +30,13 @@ import dataclasses
 import functools
 import math
 from collections.abc import Mapping
+from collections.abc import Sequence as Seq
 from typing import Any
 
 import numpy as np
 
-__all__ = ["EffectivePsf", "cubic_basis", "lattice_basis", "gaussian_epsf", "OVERSAMPLING",
-           "HALF_SIZE_PX", "RENDER_STEP_PX"]
+__all__ = ["EffectivePsf", "HeldPsf", "cubic_basis", "lattice_basis", "gaussian_epsf",
+           "mixture_epsf", "OVERSAMPLING", "HALF_SIZE_PX", "RENDER_STEP_PX", "MAX_RADIAL_WEIGHT"]
 
 #: Knots per pixel: 5 left a 0.3 px Gaussian's effective PSF 2e-3 of its peak off and biased
 #: the brightest stars by ~2e-4 px (2x their bound at sigma_n = 0); 8 brings them to ~1.1x.
@@ -46,8 +47,12 @@ HALF_SIZE_PX = 4.0
 #: Sampling step of an optical PSF rendered into an effective PSF, pixels (its narrowest
 #: Gaussian, 0.2 px, is then sampled at 10 points per sigma).
 RENDER_STEP_PX = 0.02
-#: Plausible file values (the coefficients come from outside: checked before use).
-OVERSAMPLING_RANGE, HALF_SIZE_RANGE = (1, 20), (1.0, 10.0)
+#: Plausible drift smear of a held PSF, pixels (beyond, the file is taken as corrupt).
+SMEAR_RANGE_PX = (0.0, 5.0)
+#: Plausible widths of a held PSF's Gaussians, pixels.
+WIDTH_RANGE_PX = (0.02, 5.0)
+#: Weights of a radial profile beyond this (in magnitude) are a profile run away, not a PSF.
+MAX_RADIAL_WEIGHT = 20.0
 
 
 def _pieces(u: np.ndarray, spacing: float, half_size: float, count: int | None,
@@ -148,62 +153,41 @@ def lattice_basis(first: np.ndarray, pixels: int, spacing: float, half_size: flo
     return out_v[:, :, 3:count + 3], out_d[:, :, 3:count + 3]
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)
 class EffectivePsf:
-    """An effective PSF E(u, v): B-spline coefficients on a square of knots.
+    """An effective PSF E(u, v): B-spline coefficients on a square of knots (what the fit
+    evaluates; a configuration carries the :class:`HeldPsf` it is rendered from).
 
     Attributes
     ----------
-    coefficients : tuple of tuple of float
-        C_ab, shape (n, n) with n = 2 half_size oversampling - 3; first index along x (the
-        drift), second along y. Plain tuples, so that the configuration holding them stays
-        frozen, hashable and JSON-ready.
+    coefficients : ndarray, shape (n, n)
+        C_ab with n = 2 half_size oversampling - 3; first index along x (the drift), second
+        along y (read-only).
     oversampling : int
         Knots per pixel.
     half_size : float
         E vanishes beyond +-half_size pixels on either axis.
     """
 
-    coefficients: tuple[tuple[float, ...], ...]
+    coefficients: np.ndarray
     oversampling: int = OVERSAMPLING
     half_size: float = HALF_SIZE_PX
 
     def __post_init__(self) -> None:
-        if isinstance(self.oversampling, bool) or not isinstance(self.oversampling, int) \
-                or not OVERSAMPLING_RANGE[0] <= self.oversampling <= OVERSAMPLING_RANGE[1]:
-            raise ValueError(f"oversampling must be an integer in {OVERSAMPLING_RANGE}, "
-                             f"got {self.oversampling!r}")
-        if not (isinstance(self.half_size, int | float) and not isinstance(self.half_size, bool)
-                and HALF_SIZE_RANGE[0] <= self.half_size <= HALF_SIZE_RANGE[1]):
-            raise ValueError(f"half_size must be {HALF_SIZE_RANGE[0]}..{HALF_SIZE_RANGE[1]} px, "
-                             f"got {self.half_size!r}")
-        knots = 2.0 * self.half_size * self.oversampling
-        if abs(knots - round(knots)) > 1e-9:
-            raise ValueError("half_size must be a whole number of knot spacings")
-        n = int(round(knots)) - 3
-        try:
-            c = np.array(self.coefficients, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError("coefficients must be a square table of numbers") from None
-        if c.shape != (n, n) or not np.all(np.isfinite(c)):
-            raise ValueError(f"coefficients must be a finite {n} x {n} table for oversampling "
-                             f"{self.oversampling} and half_size {self.half_size}, got shape "
-                             f"{c.shape}")
-        if not c.sum() > 0:
-            raise ValueError("coefficients must have a positive sum (the PSF's energy)")
+        n = int(round(2.0 * self.half_size * self.oversampling)) - 3
+        c = np.array(self.coefficients, dtype=float)
+        if c.shape != (n, n) or not np.all(np.isfinite(c)) or not c.sum() > 0:
+            raise ValueError(f"coefficients must be a finite {n} x {n} table of positive sum "
+                             f"for oversampling {self.oversampling} and half_size "
+                             f"{self.half_size}, got shape {c.shape}")
         c.flags.writeable = False
-        object.__setattr__(self, "coefficients", tuple(map(tuple, c.tolist())))
-        object.__setattr__(self, "_c", c)  # the array, for evaluation (not a field)
+        object.__setattr__(self, "coefficients", c)
+        object.__setattr__(self, "_c", c)
 
     @classmethod
     def from_array(cls, c: np.ndarray, oversampling: int = OVERSAMPLING,
                    half_size: float = HALF_SIZE_PX) -> EffectivePsf:
-        return cls(tuple(map(tuple, np.asarray(c, float).tolist())), oversampling, half_size)
-
-    @property
-    def array(self) -> np.ndarray:
-        """C_ab as a read-only array."""
-        return self._c
+        return cls(np.asarray(c, float), oversampling, half_size)
 
     @property
     def spacing(self) -> float:
@@ -303,26 +287,6 @@ class EffectivePsf:
         return EffectivePsf.from_array(self._c / self.integral(), self.oversampling,
                                        self.half_size)
 
-    def to_dict(self) -> dict[str, Any]:
-        return {"oversampling": self.oversampling, "half_size": self.half_size,
-                "coefficients": [list(row) for row in self.coefficients]}
-
-    @classmethod
-    def from_dict(cls, doc: Any) -> EffectivePsf:
-        """The ePSF a :meth:`to_dict` document describes (ValueError naming what is wrong)."""
-        if not isinstance(doc, Mapping):
-            raise ValueError(f"an effective PSF must be an object, got {type(doc).__name__}")
-        unknown = sorted(set(doc) - {"oversampling", "half_size", "coefficients"})
-        if unknown:
-            raise ValueError(f"unknown effective-PSF key(s): {', '.join(map(repr, unknown))}")
-        rows = doc.get("coefficients")
-        if not isinstance(rows, list | tuple) or not all(isinstance(r, list | tuple) for r in rows):
-            raise ValueError("coefficients must be a list of rows")
-        if any(isinstance(v, bool) or not isinstance(v, int | float) for r in rows for v in r):
-            raise ValueError("coefficients must be numbers")
-        return cls(tuple(tuple(float(v) for v in r) for r in rows),
-                   doc.get("oversampling", OVERSAMPLING), doc.get("half_size", HALF_SIZE_PX))
-
 
 def _box(image: np.ndarray, width: float, step: float, axis: int) -> np.ndarray:
     """Sums of ``image`` over a centred window of ``width`` (in the units of ``step``, the
@@ -371,3 +335,96 @@ def gaussian_epsf(sigma_x: float, sigma_y: float, correlation: float, smear_px: 
         return norm * np.exp(-(a * a - 2.0 * correlation * a * b + b * b) / (2.0 * det))
 
     return EffectivePsf.from_intensity(intensity, smear_px)
+
+
+def mixture_epsf(weights: Seq[float], smear_px: float, widths: Seq[float]) -> EffectivePsf:
+    """The effective PSF of a circular sum of Gaussians, sum_j w_j G(s_j) (its coefficients
+    linear in the weights, each Gaussian's rendered once, :func:`gaussian_epsf`)."""
+    if len(weights) != len(widths):
+        raise ValueError(f"{len(weights)} weights for {len(widths)} widths")
+    coefficients = sum(float(w) * gaussian_epsf(float(s), float(s), 0.0, float(smear_px))
+                       .coefficients for w, s in zip(weights, widths, strict=True))
+    return EffectivePsf.from_array(coefficients)
+
+
+@dataclasses.dataclass(frozen=True)
+class HeldPsf:
+    """An optical PSF the trajectory fit holds, by its effective PSF: what a configuration
+    (``PsfFitConfig.epsf``) carries, a few numbers instead of the effective PSF's 61 x 61
+    coefficients, which every process renders once and keeps (:meth:`effective`). Checked
+    on construction: it may come from a calibration file or a task's JSON.
+
+    Attributes
+    ----------
+    model : {"gaussian", "radial"}
+        A Gaussian with correlated x and y (an ellipse at any angle), or a circular sum of
+        Gaussians (giirs.radial_profile).
+    smear_px : float
+        Drift along x during the exposure, pixels (integrated into the effective PSF).
+    sigma_x, sigma_y, correlation : float
+        The Gaussian's widths (pixels) and x-y correlation.
+    widths, weights : tuple of float
+        The radial profile's Gaussians (pixels) and their weights (summing to 1).
+    """
+
+    model: str
+    smear_px: float
+    sigma_x: float = 0.0
+    sigma_y: float = 0.0
+    correlation: float = 0.0
+    widths: tuple[float, ...] = ()
+    weights: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        def number(name: str, value: Any, lo: float, hi: float) -> float:
+            if isinstance(value, bool) or not isinstance(value, int | float) \
+                    or not math.isfinite(value) or not lo <= value <= hi:
+                raise ValueError(f"held PSF: {name} must be a number in {lo}..{hi}, "
+                                 f"got {value!r}")
+            return float(value)
+
+        if self.model not in ("gaussian", "radial"):
+            raise ValueError(f"held PSF: model must be 'gaussian' or 'radial', got "
+                             f"{self.model!r}")
+        object.__setattr__(self, "smear_px", number("smear_px", self.smear_px, *SMEAR_RANGE_PX))
+        for name in ("widths", "weights"):  # (lists in a JSON form)
+            if isinstance(getattr(self, name), list):
+                object.__setattr__(self, name, tuple(getattr(self, name)))
+        if self.model == "gaussian":
+            if self.widths or self.weights:
+                raise ValueError("held PSF: a Gaussian has no radial widths or weights")
+            for name in ("sigma_x", "sigma_y"):
+                object.__setattr__(self, name, number(name, getattr(self, name),
+                                                      *WIDTH_RANGE_PX))
+            object.__setattr__(self, "correlation",
+                               number("correlation", self.correlation, -0.99, 0.99))
+            return
+        for name, rng in (("widths", WIDTH_RANGE_PX), ("weights",
+                                                       (-MAX_RADIAL_WEIGHT, MAX_RADIAL_WEIGHT))):
+            values = getattr(self, name)
+            if not isinstance(values, list | tuple) or not 1 <= len(values) <= 30:
+                raise ValueError(f"held PSF: {name} must be a list of 1-30 numbers")
+            object.__setattr__(self, name, tuple(number(name, v, *rng) for v in values))
+        if len(self.widths) != len(self.weights) or abs(sum(self.weights) - 1.0) > 1e-6:
+            raise ValueError("held PSF: one weight per width, the weights summing to 1")
+
+    @classmethod
+    def from_dict(cls, doc: Mapping[str, Any]) -> HeldPsf:
+        """The held PSF a ``dataclasses.asdict`` mapping describes (ValueError naming what
+        is wrong, unknown keys included)."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(doc) - names)
+        if unknown:
+            raise ValueError(f"held PSF: unknown key(s) {', '.join(map(repr, unknown))}")
+        return cls(**doc)
+
+    def effective(self) -> EffectivePsf:
+        """The effective PSF (rendered on first use in a process, then kept)."""
+        return _render(self)
+
+
+@functools.lru_cache(maxsize=16)
+def _render(held: HeldPsf) -> EffectivePsf:
+    if held.model == "gaussian":
+        return gaussian_epsf(held.sigma_x, held.sigma_y, held.correlation, held.smear_px)
+    return mixture_epsf(held.weights, held.smear_px, held.widths)

@@ -22,7 +22,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from giirs import instrument
-from giirs.epsf import EffectivePsf
+from giirs.epsf import HeldPsf
 from giirs.geometry import pixel_index
 from giirs.line_fit import MIN_LINE_FRAMES, LineFit, fit_track_lsf
 from giirs.misfit import MISFIT_P_VALUE, noise_test, solve_width_block, width_score, width_z2
@@ -88,10 +88,11 @@ class PsfFitConfig:
     halo_sigma_px, halo_weight : float or None, float
         A halo held with the width (``psf_mode="fixed"``, from a core + halo calibration): the
         PSF is (1 - halo_weight) G(sigma_psf) + halo_weight G(halo_sigma_px).
-    epsf : giirs.epsf.EffectivePsf or None
-        An effective PSF held in place of the Gaussian (``psf_mode="fixed"``, from an ePSF
-        calibration): pixel integration and the drift smear are inside it, so ``exposure``
-        does not enter; ``sigma_psf`` is then only the y width the fit's seed is corrected for.
+    epsf : giirs.epsf.HeldPsf or None
+        A PSF held by its effective PSF in place of the Gaussian (``psf_mode="fixed"``, from
+        a tilted or radial calibration): pixel integration and the drift smear are inside it,
+        so ``exposure`` does not enter; ``sigma_psf`` is then only the y width the fit's seed
+        is corrected for.
     shot_noise_gain : float or None
         Detector gain, electrons per count: the misfit test's noise variance of a pixel is then
         noise_sigma^2 + (star counts) / gain. None: no shot noise of the star (the simulator's
@@ -125,7 +126,7 @@ class PsfFitConfig:
     halo_test_chi2: float | None = HALO_TEST_CHI2
     halo_sigma_px: float | None = None
     halo_weight: float = 0.0
-    epsf: EffectivePsf | None = None
+    epsf: HeldPsf | None = None
     shot_noise_gain: float | None = None
     exposure: float | None = None
     half_width: int = 2
@@ -142,9 +143,9 @@ class PsfFitConfig:
                 raise ValueError(f"{name} must be a positive number of pixels, got {value!r}")
         if self.epsf is not None:
             if isinstance(self.epsf, Mapping):  # from a configuration's JSON form
-                object.__setattr__(self, "epsf", EffectivePsf.from_dict(self.epsf))
-            if not isinstance(self.epsf, EffectivePsf):
-                raise ValueError(f"epsf must be an EffectivePsf, got {type(self.epsf).__name__}")
+                object.__setattr__(self, "epsf", HeldPsf.from_dict(self.epsf))
+            if not isinstance(self.epsf, HeldPsf):
+                raise ValueError(f"epsf must be a HeldPsf, got {type(self.epsf).__name__}")
             if self.psf_mode != "fixed":
                 raise ValueError(f"an effective PSF is held: psf_mode must be 'fixed', "
                                  f"got {self.psf_mode!r}")

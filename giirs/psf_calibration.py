@@ -41,15 +41,9 @@ from typing import Any
 import numpy as np
 from scipy.special import expit  # the logistic function, without exp overflow warnings
 
-from giirs.epsf import gaussian_epsf
+from giirs.epsf import MAX_RADIAL_WEIGHT, HeldPsf
 from giirs.noise_stats import temporal_noise_sigma
-from giirs.radial_profile import (
-    MAX_WEIGHT,
-    RADIAL_WIDTHS_PX,
-    fit_radial_profile,
-    mixture_epsf,
-    start_weights,
-)
+from giirs.radial_profile import RADIAL_WIDTHS_PX, fit_radial_profile, start_weights
 from giirs.width_profile import (
     MAX_CORRELATION,
     profile_tilted,
@@ -122,7 +116,7 @@ class PsfCalibration:
         are x and y) and its standard error (NaN when not measured).
     smear_px : float
         The drift along x during an exposure of the stars it was built from, pixels: a
-        correlated Gaussian is held as its effective PSF (:func:`giirs.epsf.gaussian_epsf`),
+        correlated Gaussian is held as its effective PSF (:class:`giirs.epsf.HeldPsf`),
         into which this smear is integrated (NaN when not measured).
     """
 
@@ -198,14 +192,16 @@ class PsfCalibration:
 
         config = PipelineConfig() if config is None else config
         if self.model == "radial":
-            epsf = mixture_epsf(self.radial_weights, self.smear_px, self.radial_widths)
+            epsf = HeldPsf("radial", self.smear_px, widths=self.radial_widths,
+                           weights=self.radial_weights)
             psf = dataclasses.replace(config.psf, psf_mode="fixed", sigma_psf=self.sigma_x,
                                       sigma_y_psf=self.sigma_y, sigma_prior_px=None,
                                       halo_test_chi2=None, halo_sigma_px=None, halo_weight=0.0,
                                       epsf=epsf)
         elif self.model == "gaussian" and self.correlation != 0.0:
             # the ellipse's tilt is not in the separable Gaussian: its effective PSF is held
-            epsf = gaussian_epsf(self.sigma_x, self.sigma_y, self.correlation, self.smear_px)
+            epsf = HeldPsf("gaussian", self.smear_px, self.sigma_x, self.sigma_y,
+                           self.correlation)
             psf = dataclasses.replace(config.psf, psf_mode="fixed", sigma_psf=self.sigma_x,
                                       sigma_y_psf=self.sigma_y, sigma_prior_px=None,
                                       halo_test_chi2=None, halo_sigma_px=None, halo_weight=0.0,
@@ -352,8 +348,9 @@ def _radial_from(params: Mapping[str, Any], fail: Any
         raise fail("parameters.radial_widths and radial_weights must have one entry each")
     if not all(SIGMA_RANGE_PX[0] <= v <= SIGMA_RANGE_PX[1] for v in widths):
         raise fail(f"parameters.radial_widths must be within {SIGMA_RANGE_PX} px")
-    if max(abs(v) for v in weights) > MAX_WEIGHT or abs(sum(weights) - 1.0) > 1e-6:
-        raise fail(f"parameters.radial_weights must sum to 1, each within +-{MAX_WEIGHT:g}")
+    if max(abs(v) for v in weights) > MAX_RADIAL_WEIGHT or abs(sum(weights) - 1.0) > 1e-6:
+        raise fail(f"parameters.radial_weights must sum to 1, each within "
+                   f"+-{MAX_RADIAL_WEIGHT:g}")
     if not isinstance(params.get("smear_px"), int | float) or isinstance(params["smear_px"], bool) \
             or not 0.0 <= params["smear_px"] <= SIGMA_RANGE_PX[1]:
         raise fail("parameters.smear_px must be a number of pixels, 0-5")

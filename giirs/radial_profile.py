@@ -30,13 +30,13 @@ from collections.abc import Sequence as Seq
 import numpy as np
 from scipy.linalg import null_space
 
-from giirs.epsf import EffectivePsf, gaussian_epsf
+from giirs.epsf import MAX_RADIAL_WEIGHT, HeldPsf, gaussian_epsf
 from giirs.fit import PsfFitConfig, track_model
 from giirs.track_solver import gauss_newton
 from giirs.width_profile import PROFILE_STEP_TOLERANCE, StarRegion
 
-__all__ = ["RADIAL_WIDTHS_PX", "RadialFit", "mixture_epsf", "start_weights",
-           "fit_radial_profile", "MAX_STEPS", "CONVERGED_CHI2", "MAX_WEIGHT"]
+__all__ = ["RADIAL_WIDTHS_PX", "RadialFit", "start_weights", "fit_radial_profile",
+           "MAX_STEPS", "CONVERGED_CHI2"]
 
 #: Widths of the profile's Gaussians, pixels: a ladder of ratio 1.25 from 0.1 to 1.16 px. On
 #: the obstructed Airy pattern of reproduce psf-mismatch a ladder of ratio 1.4 (8 rungs from
@@ -52,8 +52,6 @@ MAX_HALVINGS = 4
 #: Levenberg damping of the weights' normal equations, relative to their diagonal: the
 #: neighbouring Gaussians are nearly collinear.
 DAMPING = 1e-6
-#: Weights beyond this (in magnitude) are taken as a profile run away, not a PSF.
-MAX_WEIGHT = 20.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,16 +79,6 @@ class RadialFit:
     chi2_steps: tuple[float, ...]
 
 
-def mixture_epsf(weights: Seq[float], smear_px: float,
-                 widths: Seq[float] = RADIAL_WIDTHS_PX) -> EffectivePsf:
-    """The effective PSF of sum_j w_j G(s_j) (coefficients linear in the weights)."""
-    if len(weights) != len(widths):
-        raise ValueError(f"{len(weights)} weights for {len(widths)} widths")
-    coefficients = sum(float(w) * gaussian_epsf(float(s), float(s), 0.0, float(smear_px)).array
-                       for w, s in zip(weights, widths, strict=True))
-    return EffectivePsf.from_array(coefficients)
-
-
 def start_weights(profile, widths: Seq[float] = RADIAL_WIDTHS_PX) -> np.ndarray:
     """The weights whose sum of Gaussians is nearest ``profile`` (f(r) per px^2), by least
     squares over the plane (weight 2 pi r dr), summing to one."""
@@ -110,7 +98,8 @@ def _pooled(regions: Seq[StarRegion], psf: PsfFitConfig, weights: np.ndarray, sm
                                                                     int] | None:
     """Summed chi-square, the weights' Schur-complemented normal matrix and gradient, and the
     pixel values, of every star fitted with the profile held; None when a fit fails."""
-    epsf = mixture_epsf(weights, smear, widths)
+    epsf = HeldPsf("radial", float(smear), widths=tuple(float(s) for s in widths),
+                   weights=tuple(float(w) / float(np.sum(weights)) for w in weights))
     bases = [gaussian_epsf(float(s), float(s), 0.0, float(smear)) for s in widths]
     held = dataclasses.replace(psf, psf_mode="fixed", epsf=epsf, width_test_chi2=None,
                                halo_test_chi2=None, sigma_prior_px=None, halo_sigma_px=None,
@@ -174,7 +163,7 @@ def fit_radial_profile(regions: Seq[StarRegion], psf: PsfFitConfig, weights: np.
     Returns
     -------
     RadialFit or None
-        None when a fit fails or the weights run beyond :data:`MAX_WEIGHT`.
+        None when a fit fails or the weights run beyond ``giirs.epsf.MAX_RADIAL_WEIGHT``.
     """
     w = np.asarray(weights, float)
     w = w / w.sum()
@@ -191,7 +180,7 @@ def fit_radial_profile(regions: Seq[StarRegion], psf: PsfFitConfig, weights: np.
         for _ in range(MAX_HALVINGS + 1):
             trial = w + step
             new = (_pooled(regions, psf, trial, smear_px, widths, saturation)
-                   if np.abs(trial).max() <= MAX_WEIGHT else None)
+                   if np.abs(trial).max() <= MAX_RADIAL_WEIGHT else None)
             if new is not None and new[0] < chi2:
                 break
             step *= 0.5

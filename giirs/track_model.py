@@ -132,7 +132,8 @@ class TrackModel:
                           or not config.halo_weight > 0
                           else (float(config.halo_sigma_px), float(config.halo_weight)))
         # an effective PSF held (giirs.epsf): the model is evaluated from it, not the Gaussian
-        self.epsf = config.epsf if self.n_psf == 0 else None
+        self.epsf = config.epsf.effective() if config.epsf is not None and self.n_psf == 0 \
+            else None
         # a Gaussian: the model and its derivatives are outer products of 1-D profiles
         self.separable = not self.halo and self.held_halo is None and self.epsf is None
         self.prior = (None if prior is None or self.n_psf == 0 or self.halo

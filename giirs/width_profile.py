@@ -184,7 +184,7 @@ def profile_tilted(regions: Seq[StarRegion], psf: PsfFitConfig, sigma_x: float,
                    width_step: float = WIDTH_STEP_PX) -> dict[str, float] | None:
     """A tilted Gaussian PSF (correlated x and y: an ellipse at an angle) where the summed
     chi-square of the held fits is least, each fit holding the Gaussian's effective PSF
-    (:func:`giirs.epsf.gaussian_epsf`).
+    (:class:`giirs.epsf.HeldPsf`).
 
     An axis-aligned Gaussian leaves an ellipse's tilt out: the y profile then depends on the
     x phase, which the drift samples within every sequence, so the tilt is known from the
@@ -200,7 +200,7 @@ def profile_tilted(regions: Seq[StarRegion], psf: PsfFitConfig, sigma_x: float,
         each with the others held), and ``chi2_saved`` against the axis-aligned Gaussian of
         the starting widths; None when the first profile of the correlation finds no minimum.
     """
-    from giirs.epsf import gaussian_epsf
+    from giirs.epsf import HeldPsf
 
     if not regions:
         return None
@@ -209,7 +209,8 @@ def profile_tilted(regions: Seq[StarRegion], psf: PsfFitConfig, sigma_x: float,
     def chi2(sx: float, sy: float, rho: float) -> float:
         key = (float(sx), float(sy), float(rho))
         if key not in memo:
-            held = dataclasses.replace(psf, psf_mode="fixed", epsf=gaussian_epsf(*key, smear_px))
+            tilted = HeldPsf("gaussian", float(smear_px), *key)
+            held = dataclasses.replace(psf, psf_mode="fixed", epsf=tilted)
             memo[key] = summed_chi2(regions, held, saturation)
         return memo[key]
 

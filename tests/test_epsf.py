@@ -16,7 +16,7 @@ from scipy.interpolate import BSpline
 from scipy.special import ndtr
 
 from giirs import instrument
-from giirs.epsf import EffectivePsf, cubic_basis, gaussian_epsf, lattice_basis
+from giirs.epsf import HeldPsf, cubic_basis, gaussian_epsf, lattice_basis
 from giirs.fit import LineFit, PsfFitConfig, fit_track_psf
 from giirs.pipeline import PipelineConfig, process
 from giirs.psf import smeared_pixel_fractions
@@ -113,7 +113,8 @@ def test_a_held_effective_psf_fits_a_tilted_ellipse_the_axis_aligned_gaussian_ca
     for y_phase in (-0.3, -0.1, 0.2, 0.4):
         cube = render_track(14.3, 5.0 + y_phase, energy, tilted, n_sub=16, n_t=12)
         cube = cube + rng.standard_normal(cube.shape)
-        held = _held_fit(cube, gaussian_epsf(SX, SY, RHO, SMEAR), y0=5.0 + y_phase, x_ref=14.3)
+        held = _held_fit(cube, HeldPsf("gaussian", SMEAR, SX, SY, RHO), y0=5.0 + y_phase,
+                         x_ref=14.3)
         plain = _held_fit(cube, None, (SX, SY), y0=5.0 + y_phase, x_ref=14.3)
         assert held.psf_model == "epsf" and held.trust_record()["psf"]["model"] == "epsf"
         assert not held.misfit and plain.misfit
@@ -124,20 +125,29 @@ def test_a_held_effective_psf_fits_a_tilted_ellipse_the_axis_aligned_gaussian_ca
     assert max(errors["gaussian"]) > 3 * max(errors["epsf"]), errors
 
 
-def test_configuration_with_an_effective_psf_round_trips_and_is_checked():
-    epsf = gaussian_epsf(0.3, 0.3, 0.1, SMEAR)
-    config = PipelineConfig(psf=PsfFitConfig(psf_mode="fixed", epsf=epsf))
-    again = PipelineConfig.from_dict(json.loads(config.to_json()))
+def test_configuration_with_a_held_psf_round_trips_small_and_is_checked():
+    """The configuration names the held PSF by its few numbers (a task stays ~1 kB, not the
+    effective PSF's 3721 coefficients); every value from a JSON form is checked."""
+    held = HeldPsf("gaussian", SMEAR, 0.3, 0.3, 0.1)
+    config = PipelineConfig(psf=PsfFitConfig(psf_mode="fixed", epsf=held))
+    text = config.to_json()
+    assert len(text) < 2 * len(PipelineConfig().to_json())
+    again = PipelineConfig.from_dict(json.loads(text))
     assert again == config and hash(again.psf) == hash(config.psf)
+    assert held.effective() is HeldPsf("gaussian", SMEAR, 0.3, 0.3, 0.1).effective()  # kept
+    radial = HeldPsf.from_dict({"model": "radial", "smear_px": SMEAR, "widths": [0.2, 0.4],
+                                "weights": [1.2, -0.2]})
+    assert radial.effective().integral() == pytest.approx(1.0, abs=1e-6)
     with pytest.raises(ValueError, match="psf_mode must be 'fixed'"):
-        PsfFitConfig(psf_mode="estimate", epsf=epsf)
-    bad = epsf.to_dict() | {"coefficients": [[1.0, 2.0]]}
-    with pytest.raises(ValueError, match="finite 61 x 61"):
-        EffectivePsf.from_dict(bad)
-    with pytest.raises(ValueError, match="oversampling"):
-        EffectivePsf.from_dict(epsf.to_dict() | {"oversampling": 0})
-    with pytest.raises(ValueError, match="unknown"):
-        EffectivePsf.from_dict(epsf.to_dict() | {"code": "import os"})
+        PsfFitConfig(psf_mode="estimate", epsf=held)
+    doc = dataclasses.asdict(held)
+    for change, match in (({"correlation": 1.5}, "correlation"), ({"sigma_x": -1}, "sigma_x"),
+                          ({"model": "table"}, "model"), ({"code": "import os"}, "unknown"),
+                          ({"smear_px": float("nan")}, "smear_px")):
+        with pytest.raises(ValueError, match=match):
+            PsfFitConfig(psf_mode="fixed", epsf=doc | change)
+    with pytest.raises(ValueError, match="summing to 1"):
+        HeldPsf("radial", SMEAR, widths=(0.2, 0.4), weights=(0.5, 0.4))
 
 
 def _tilted_sequences(n, sigma_n=2.0, seed=5):

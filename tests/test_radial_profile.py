@@ -13,10 +13,10 @@ import pytest
 from psf_render import SHAPE, TIMES, airy, render_track
 
 from giirs import instrument
-from giirs.epsf import EffectivePsf
+from giirs.epsf import EffectivePsf, mixture_epsf
 from giirs.pipeline import PipelineConfig, process
 from giirs.psf_calibration import PsfCalibration, PsfCalibrationError, build_calibration
-from giirs.radial_profile import RADIAL_WIDTHS_PX, mixture_epsf, start_weights
+from giirs.radial_profile import RADIAL_WIDTHS_PX, start_weights
 from giirs.sequence import Sequence
 
 
@@ -37,14 +37,14 @@ def test_the_mixtures_effective_psf_is_that_of_its_intensity():
     w = np.array([0.0, 0.2, 0.5, 0.6, -0.4, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     w[-1] = 1.0 - w[:-1].sum()
     smear = 0.43
-    mixed = mixture_epsf(w, smear)
+    mixed = mixture_epsf(w, smear, RADIAL_WIDTHS_PX)
     direct = EffectivePsf.from_intensity(
         lambda u, v: sum(wj * _gauss(np.hypot(u, v), s)
                          for wj, s in zip(w, RADIAL_WIDTHS_PX, strict=True)), smear)
     assert mixed.integral() == pytest.approx(1.0, abs=1e-6)
-    assert mixed.array == pytest.approx(direct.array, abs=1e-9)
+    assert mixed.coefficients == pytest.approx(direct.coefficients, abs=1e-9)
     with pytest.raises(ValueError, match="weights"):
-        mixture_epsf(w[:-1], smear)
+        mixture_epsf(w[:-1], smear, RADIAL_WIDTHS_PX)
 
 
 def _airy_sequences(n, sigma_n=2.0, seed=7):

@@ -57,7 +57,10 @@ def run(args: argparse.Namespace) -> int:
     names: list[str] = []
 
     def sequences():
-        for path in paths:
+        from tqdm import tqdm
+
+        # the first pass (two fits a sequence) is most of the time; the profiles follow it
+        for path in tqdm(paths, desc="calibrate", unit="seq", disable=not sys.stderr.isatty()):
             try:
                 seq = read_sequence(path)
             except SequenceError as exc:
