@@ -182,7 +182,6 @@ class EffectivePsf:
                              f"{self.half_size}, got shape {c.shape}")
         c.flags.writeable = False
         object.__setattr__(self, "coefficients", c)
-        object.__setattr__(self, "_c", c)
 
     @classmethod
     def from_array(cls, c: np.ndarray, oversampling: int = OVERSAMPLING,
@@ -197,18 +196,18 @@ class EffectivePsf:
     @property
     def centres(self) -> np.ndarray:
         """Centre of each basis function, pixels (the same on both axes)."""
-        return -self.half_size + self.spacing * (np.arange(self._c.shape[0]) + 2.0)
+        return -self.half_size + self.spacing * (np.arange(self.coefficients.shape[0]) + 2.0)
 
     def basis(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """B_a(u) and dB_a/du, shape u.shape + (n,) (:func:`cubic_basis`)."""
-        return cubic_basis(u, self.spacing, self.half_size, self._c.shape[0])
+        return cubic_basis(u, self.spacing, self.half_size, self.coefficients.shape[0])
 
     def __call__(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """E at offsets (u, v) from the star (broadcast), per unit energy."""
         u, v = np.broadcast_arrays(np.asarray(u, float), np.asarray(v, float))
         bu, _ = self.basis(u)
         bv, _ = self.basis(v)
-        return np.einsum("...a,ab,...b->...", bu, self._c, bv)
+        return np.einsum("...a,ab,...b->...", bu, self.coefficients, bv)
 
     def stamps(self, xc: np.ndarray, yc: np.ndarray, rows: np.ndarray, cols: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -226,14 +225,14 @@ class EffectivePsf:
         -------
         model, d_x, d_y : ndarray, shape (n, h, w)
         """
-        knots = (self.spacing, self.half_size, self._c.shape[0])
+        knots = (self.spacing, self.half_size, self.coefficients.shape[0])
         bx, dbx = lattice_basis(rows[0] - np.asarray(xc, float).ravel(), rows.size, *knots)
         by, dby = lattice_basis(cols[0] - np.asarray(yc, float).ravel(), cols.size, *knots)
         n, w, count = by.shape
         # U = By C^T as one matrix product over every frame's columns, then per frame
         # Bx U^T: the cheapest order for a region longer than it is wide
-        u = (by.reshape(-1, count) @ self._c.T).reshape(n, w, count).transpose(0, 2, 1)
-        du = (dby.reshape(-1, count) @ self._c.T).reshape(n, w, count).transpose(0, 2, 1)
+        u = (by.reshape(-1, count) @ self.coefficients.T).reshape(n, w, count).transpose(0, 2, 1)
+        du = (dby.reshape(-1, count) @ self.coefficients.T).reshape(n, w, count).transpose(0, 2, 1)
         # the offsets are pixel minus star: a move of the star is minus a move of the offset
         return bx @ u, -(dbx @ u), -(bx @ du)
 
@@ -274,17 +273,17 @@ class EffectivePsf:
 
     def integral(self) -> float:
         """Integral of E over the plane (1 for a normalised E)."""
-        return float(self._c.sum()) * self.spacing**2
+        return float(self.coefficients.sum()) * self.spacing**2
 
     def centroid(self) -> tuple[float, float]:
         """(u, v) centroid of E, pixels: where the star is by this module's convention."""
-        c, centres = self._c, self.centres
+        c, centres = self.coefficients, self.centres
         total = float(c.sum())
         return float(centres @ c.sum(axis=1)) / total, float(c.sum(axis=0) @ centres) / total
 
     def normalised(self) -> EffectivePsf:
         """The same shape with unit integral."""
-        return EffectivePsf.from_array(self._c / self.integral(), self.oversampling,
+        return EffectivePsf.from_array(self.coefficients / self.integral(), self.oversampling,
                                        self.half_size)
 
 

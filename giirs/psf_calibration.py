@@ -19,8 +19,13 @@ the median sequence. The Gaussian's pooled y width, one step towards the joint l
 maximum from estimates that are far from Gaussian (one y phase each), is then taken to that
 maximum by refitting every star with the widths held (:mod:`giirs.width_profile`), and the
 Gaussian is circular (:func:`circular_width`) unless its two widths differ by more than
-``CIRCULAR_TEST_CHI2``. Fits that did not stand (no PSF fit, non-finite widths, a singular
-covariance) are left out. The PSF fit of ``giirs process --psf FILE`` then holds these widths.
+``CIRCULAR_TEST_CHI2``. An ellipse's tilt (the x-y correlation) and then both widths are
+taken to the held fits' summed chi-square minimum (:func:`giirs.width_profile.profile_tilted`),
+the tilt kept beyond two standard errors; a circular radial profile of any shape
+(:mod:`giirs.radial_profile`) replaces an untilted model when the Bayesian criterion prefers
+it. Fits that did not stand (no PSF fit, non-finite widths, a singular covariance) are left
+out. The PSF fit of ``giirs process --psf FILE`` then holds the result: a tilted Gaussian or
+a radial profile as its effective PSF (:class:`giirs.epsf.HeldPsf`).
 
 The file is JSON with ``format_version``, the model and its parameters, and what it was built
 from (inputs, their count, the date, the giirs version, the pipeline configuration);
@@ -108,7 +113,9 @@ class PsfCalibration:
         The pipeline configuration of the per-sequence fits (``PipelineConfig.to_dict()``).
     model : str
         ``"gaussian"``: a pixel-integrated Gaussian, smeared along x by the drift;
-        ``"core_halo"``: (1 - w) G(sigma_x) + w G(halo_sigma), circular (sigma_y = sigma_x).
+        ``"core_halo"``: (1 - w) G(sigma_x) + w G(halo_sigma), circular (sigma_y = sigma_x);
+        ``"radial"``: sum_j w_j G(s_j), circular (the Gaussian widths then only correct the
+        fit's seed).
     halo_sigma, halo_weight : float
         The core + halo's halo width (px) and energy fraction (NaN, 0 for a Gaussian).
     correlation, correlation_err : float
@@ -118,6 +125,8 @@ class PsfCalibration:
         The drift along x during an exposure of the stars it was built from, pixels: a
         correlated Gaussian is held as its effective PSF (:class:`giirs.epsf.HeldPsf`),
         into which this smear is integrated (NaN when not measured).
+    radial_widths, radial_weights : tuple of float
+        A radial profile's Gaussians s_j (px) and weights w_j (summing to 1).
     """
 
     sigma_x: float
@@ -178,7 +187,9 @@ class PsfCalibration:
         """The pipeline configuration (default ``PipelineConfig()``) with this PSF in the
         trajectory fit.
 
-        A core + halo is held (``psf_mode="fixed"``). A Gaussian's widths (``sigma_psf`` =
+        A core + halo is held (``psf_mode="fixed"``), and so are a tilted Gaussian and a
+        radial profile, as their effective PSFs (``PsfFitConfig.epsf``). An untilted Gaussian's
+        widths (``sigma_psf`` =
         sigma_x, ``sigma_y_psf`` = sigma_y) are the centre of a prior as wide as their standard
         error (``psf_mode="estimate"``, ``sigma_prior_px``): one scale of the calibrated
         shape is fitted with the trajectory (its prior the larger relative error of the two
@@ -273,7 +284,7 @@ class PsfCalibration:
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 raise fail(f"parameters.{key} must be a finite number, got {v!r}")
             if not lo <= v <= hi:
-                raise fail(f"parameters.{key} = {v} is outside {lo}..{hi} px")
+                raise fail(f"parameters.{key} = {v} is outside {lo}..{hi}")
             return float(v)
 
         n = built.get("n_sequences")
@@ -286,16 +297,16 @@ class PsfCalibration:
         if not isinstance(config, Mapping):
             raise fail("built_from.config must be an object")
         halo = doc["model"] == "core_halo"
-        calibration = cls(number("sigma_x", *SIGMA_RANGE_PX), number("sigma_y", *SIGMA_RANGE_PX),
-                   number("sigma_x_err", 0.0, SIGMA_RANGE_PX[1]),
-                   number("sigma_y_err", 0.0, SIGMA_RANGE_PX[1]), n, tuple(inputs),
-                   str(built.get("created", "")), str(built.get("giirs_version", "")),
-                   dict(config), str(doc["model"]),
-                   number("halo_sigma", *SIGMA_RANGE_PX) if halo else float("nan"),
-                   number("halo_weight", 1e-6, 1.0 - 1e-6) if halo else 0.0,
-                   *_correlation_from(params, number, fail))
+        calibration = cls(
+            number("sigma_x", *SIGMA_RANGE_PX), number("sigma_y", *SIGMA_RANGE_PX),
+            number("sigma_x_err", 0.0, SIGMA_RANGE_PX[1]),
+            number("sigma_y_err", 0.0, SIGMA_RANGE_PX[1]), n, tuple(inputs),
+            str(built.get("created", "")), str(built.get("giirs_version", "")), dict(config),
+            str(doc["model"]), number("halo_sigma", *SIGMA_RANGE_PX) if halo else float("nan"),
+            number("halo_weight", 1e-6, 1.0 - 1e-6) if halo else 0.0,
+            *_correlation_from(params, number, fail))
         if doc["model"] == "radial":
-            smear, widths, weights = _radial_from(params, fail)
+            smear, widths, weights = _radial_from(params, number, fail)
             calibration = dataclasses.replace(calibration, smear_px=smear,
                                               radial_widths=widths, radial_weights=weights)
         return calibration
@@ -335,7 +346,7 @@ def _correlation_from(params: Mapping[str, Any], number: Any, fail: Any
     return rho, err, smear
 
 
-def _radial_from(params: Mapping[str, Any], fail: Any
+def _radial_from(params: Mapping[str, Any], number: Any, fail: Any
                  ) -> tuple[float, tuple[float, ...], tuple[float, ...]]:
     """(smear, widths, weights) of a radial profile in a calibration file's parameters."""
     widths, weights = params.get("radial_widths"), params.get("radial_weights")
@@ -351,10 +362,7 @@ def _radial_from(params: Mapping[str, Any], fail: Any
     if max(abs(v) for v in weights) > MAX_RADIAL_WEIGHT or abs(sum(weights) - 1.0) > 1e-6:
         raise fail(f"parameters.radial_weights must sum to 1, each within "
                    f"+-{MAX_RADIAL_WEIGHT:g}")
-    if not isinstance(params.get("smear_px"), int | float) or isinstance(params["smear_px"], bool) \
-            or not 0.0 <= params["smear_px"] <= SIGMA_RANGE_PX[1]:
-        raise fail("parameters.smear_px must be a number of pixels, 0-5")
-    return (float(params["smear_px"]), tuple(float(v) for v in widths),
+    return (number("smear_px", 0.0, SIGMA_RANGE_PX[1]), tuple(float(v) for v in widths),
             tuple(float(v) for v in weights))
 
 
