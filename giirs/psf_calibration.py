@@ -82,6 +82,13 @@ CIRCULAR_TEST_CHI2 = 4.0
 CORRELATION_TEST_CHI2 = 4.0
 #: Fewest stars a radial profile is fitted to: its 11 free weights need many y phases.
 MIN_RADIAL_STARS = 10
+#: The profiles (y width, tilt, radial profile) refit at most this many stars, a uniform
+#: sample of all (the pooled widths use every star): each profile refits its stars 5-30 times,
+#: and a month of stars would take hours and hold gigabytes of regions; 600 stars pin the
+#: profiles ~5x better than the 24 on which docs/psf_mismatch.md meets its sigma_n = 0 goal.
+MAX_PROFILE_STARS = 600
+#: Seed of that sample (a calibration is reproducible from its inputs).
+SAMPLE_SEED = 20001
 #: Fewest usable fits a calibration is built from: fewer cannot cover the y phases.
 MIN_SEQUENCES = 3
 #: Plausible PSF widths, pixels: beyond them the file is taken as corrupt, not as a PSF.
@@ -441,7 +448,8 @@ def build_calibration(sequences: Iterable[Any], config: Any = None, *,
     gauss_config, halo_config = variant("estimate_xy"), variant("core_halo")
     widths, covs, seen = [], [], []
     shapes, shape_covs, chi2_saved = [], [], []
-    regions = []  # each usable star's region, for the joint likelihood of the y width
+    # a uniform sample of the usable stars' regions, for the profiles of the joint likelihood
+    regions = StarSample(MAX_PROFILE_STARS)
     for seq in sequences:
         seen.append(seq.seq_id)
         gauss = process(seq, gauss_config).stars
@@ -454,7 +462,7 @@ def build_calibration(sequences: Iterable[Any], config: Any = None, *,
                 covs.append(got[1])
                 if noise is None:
                     noise = temporal_noise_sigma(seq.frames)
-                regions.append(star_region(seq, star.fit, noise))
+                regions.offer(lambda s=seq, f=star.fit, n=noise: star_region(s, f, n))
         for g, h in zip(gauss, halo, strict=False):
             got = _usable_halo(h)
             if got is not None and g.extra.get("misfit") and h.extra.get("misfit"):
@@ -465,6 +473,7 @@ def build_calibration(sequences: Iterable[Any], config: Any = None, *,
         raise ValueError(f"a PSF calibration needs at least {MIN_SEQUENCES} fitted stars, "
                          f"got {len(widths)} from {len(seen)} sequences")
     mean, cov = pool_widths(np.array(widths), np.array(covs))
+    regions = regions.items
     created = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     common = dict(inputs=tuple(names) if names is not None else tuple(seen), created=created,
                   giirs_version=__version__, config=config.to_dict())
@@ -498,6 +507,25 @@ def build_calibration(sequences: Iterable[Any], config: Any = None, *,
     if parametric.correlation != 0.0:  # a tilted ellipse: not circular, no radial profile
         return parametric
     return _radial_choice(parametric, regions, gauss_config.psf, config)
+
+
+class StarSample:
+    """A uniform random sample of at most ``size`` items from a stream of unknown length
+    (reservoir sampling, Vitter's algorithm R, seeded by :data:`SAMPLE_SEED`); an item is
+    made (``offer(make)``) only when it is kept, the last kept replacing a random one."""
+
+    def __init__(self, size: int) -> None:
+        self.size, self.items, self.seen = size, [], 0
+        self._rng = np.random.default_rng(SAMPLE_SEED)
+
+    def offer(self, make: Any) -> None:
+        self.seen += 1
+        if len(self.items) < self.size:
+            self.items.append(make())
+            return
+        j = int(self._rng.integers(self.seen))
+        if j < self.size:
+            self.items[j] = make()
 
 
 def _radial_choice(parametric: PsfCalibration, regions: list, psf: Any, config: Any

@@ -240,3 +240,27 @@ def test_a_calibration_error_does_not_flag_a_star_whose_data_pin_its_width():
                 assert star.fit.y0 == pytest.approx(y_true, abs=0.003)
     assert not any(flagged["calibrated"]), flagged
     assert all(flagged["held"]), flagged
+
+
+def test_the_profiles_refit_a_uniform_sample_of_at_most_max_profile_stars(monkeypatch):
+    """A month of stars must not all be held and refitted: the reservoir keeps a uniform,
+    seeded sample of a stream of unknown length, and makes only the items it keeps."""
+    from giirs import psf_calibration
+
+    made = []
+    sample = psf_calibration.StarSample(50)
+    for k in range(10_000):
+        sample.offer(lambda k=k: made.append(k) or k)
+    assert len(sample.items) == 50 and sample.seen == 10_000
+    assert len(made) < 50 + 50 * np.log(10_000 / 50) * 1.5  # ~ size (1 + ln(n / size)) made
+    # uniform: the kept indices' mean is the stream's within a few standard errors
+    assert np.mean(sample.items) == pytest.approx(4999.5, abs=4 * 2887 / np.sqrt(50))
+    again = psf_calibration.StarSample(50)
+    for k in range(10_000):
+        again.offer(lambda k=k: k)
+    assert again.items == sample.items  # seeded: a calibration is reproducible
+    # a calibration with the cap below its star count still profiles (on the sample)
+    monkeypatch.setattr(psf_calibration, "MAX_PROFILE_STARS", 4)
+    seqs, _ = _sequences(6, seed=2, density=gaussian(SIGMA_X, SIGMA_X))
+    cal = build_calibration(seqs)
+    assert cal.n_sequences == 6 and cal.sigma_x == pytest.approx(SIGMA_X, abs=0.01)
