@@ -38,8 +38,8 @@ import numpy as np
 __all__ = ["EffectivePsf", "HeldPsf", "cubic_basis", "lattice_basis", "gaussian_epsf",
            "mixture_epsf", "OVERSAMPLING", "HALF_SIZE_PX", "RENDER_STEP_PX", "MAX_RADIAL_WEIGHT"]
 
-#: Knots per pixel: 5 left a 0.3 px Gaussian's effective PSF 2e-3 of its peak off and biased
-#: the brightest stars by ~2e-4 px (2x their bound at sigma_n = 0); 8 brings them to ~1.1x.
+#: Knots per pixel: enough that the brightest stars' representation bias stays below their
+#: bound at sigma_n = 0 (5 knots were 2x it, docs/psf.md).
 OVERSAMPLING = 8
 #: E vanishes beyond +-HALF_SIZE_PX: the PSF fit's region reaches 3.5 px from the star across
 #: the track and the smeared spot ~3 px along it.

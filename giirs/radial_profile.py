@@ -38,10 +38,8 @@ from giirs.width_profile import PROFILE_STEP_TOLERANCE, StarRegion
 __all__ = ["RADIAL_WIDTHS_PX", "RadialFit", "start_weights", "fit_radial_profile",
            "MAX_STEPS", "CONVERGED_CHI2"]
 
-#: Widths of the profile's Gaussians, pixels: a ladder of ratio 1.25 from 0.1 to 1.16 px. On
-#: the obstructed Airy pattern of reproduce psf-mismatch a ladder of ratio 1.4 (8 rungs from
-#: 0.12 px) left 0.0023 px at sigma_n = 0, M 4, and 2.7x the bound at sigma_n = 2; this one
-#: 0.0004 px and 1.8x, and two more rungs (to 1.82 px) changed nothing.
+#: Widths of the profile's Gaussians, pixels: a ladder of ratio 1.25 from 0.1 to 1.16 px, the
+#: coarsest that leaves an obstructed Airy pattern's calibration at its floor (docs/psf.md).
 RADIAL_WIDTHS_PX: tuple[float, ...] = tuple(round(0.1 * 1.25**k, 4) for k in range(12))
 #: Gauss-Newton steps at most (each refits every star).
 MAX_STEPS = 10
