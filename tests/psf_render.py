@@ -13,6 +13,7 @@ import numpy as np
 from scipy.special import j1
 
 from giirs import instrument
+from giirs.sequence import Sequence
 
 TIMES = np.arange(24) / 3.0
 T_REF = float(TIMES.mean())
@@ -75,3 +76,37 @@ def render_track(x_ref, y0, energy, density, *, n_sub=16, n_t=12, shape=SHAPE,
         fine = acc / (n_t * n_sub**2)
         cube[i] = fine.reshape(shape[0], n_sub, shape[1], n_sub).sum(axis=(1, 3))
     return cube * (energy / norm)
+
+
+#: Where pasted_sequences puts the rendered stamp on the full detector (rows x, columns y).
+PASTE_AT = (106, 160)
+
+
+def pasted_sequences(n, density, energy, *, sigma_n, seed, prefix):
+    """``n`` full-size sequences (24, 256, 330) of one star: a background of 200 counts with
+    3 counts of fixed noise, the star's track rendered by :func:`render_track` (x at T_REF
+    drawn in 14-15 px of the stamp, the y phases spread over one pixel) pasted at
+    :data:`PASTE_AT`, white noise ``sigma_n``, rounded to uint16.
+
+    Returns
+    -------
+    sequences : list of giirs.sequence.Sequence
+        SEQIDs ``{prefix}_00``, ``{prefix}_01``, ...
+    truth : list of (float, float)
+        Each star's detector (x at T_REF, y).
+    """
+    rng = np.random.default_rng(seed)
+    bg = 200.0 + 3.0 * rng.standard_normal((256, 330))
+    r0, c0 = PASTE_AT
+    out, truth = [], []
+    for k in range(n):
+        y_phase = (k + rng.uniform()) / n - 0.5
+        x_local, y_local = 14.0 + rng.uniform(), 5.0 + y_phase
+        stamp = render_track(x_local, y_local, energy, density, n_sub=10, n_t=6)
+        frames = np.broadcast_to(bg, (24, 256, 330)).copy()
+        frames[:, r0:r0 + SHAPE[0], c0:c0 + SHAPE[1]] += stamp
+        frames += sigma_n * rng.standard_normal(frames.shape)
+        out.append(Sequence(np.round(frames).astype(np.uint16), TIMES.copy(), 90.0, 0.0,
+                            "2017-04-12T04:00:00", seq_id=f"{prefix}_{k:02d}"))
+        truth.append((r0 + x_local, c0 + y_local))
+    return out, truth

@@ -11,7 +11,7 @@ import json
 
 import numpy as np
 import pytest
-from psf_render import SHAPE, TIMES, V, render_track
+from psf_render import TIMES, V, pasted_sequences, render_track
 from scipy.interpolate import BSpline
 from scipy.special import ndtr
 
@@ -21,7 +21,6 @@ from giirs.fit import LineFit, PsfFitConfig, fit_track_psf
 from giirs.pipeline import PipelineConfig, process
 from giirs.psf import smeared_pixel_fractions
 from giirs.psf_calibration import PsfCalibration, PsfCalibrationError, build_calibration
-from giirs.sequence import Sequence
 
 SMEAR = V / 3.0  # the drift during the 1/3 s exposure of tests/psf_render.py
 # a tilted ellipse: axes 0.35 and 0.25 px at 30 degrees from x
@@ -150,25 +149,9 @@ def test_configuration_with_a_held_psf_round_trips_small_and_is_checked():
         HeldPsf("radial", SMEAR, widths=(0.2, 0.4), weights=(0.5, 0.4))
 
 
-def _tilted_sequences(n, sigma_n=2.0, seed=5):
-    rng = np.random.default_rng(seed)
-    bg = 200.0 + 3.0 * rng.standard_normal((256, 330))
-    out, truth = [], []
-    energy = float(instrument.star_energy(4.5))
-    for k in range(n):
-        x_local, y_local = 14.0 + rng.uniform(), 5.0 + (k + rng.uniform()) / n - 0.5
-        stamp = render_track(x_local, y_local, energy, tilted, n_sub=10, n_t=6)
-        frames = np.broadcast_to(bg, (24, 256, 330)).copy()
-        frames[:, 106:106 + SHAPE[0], 160:160 + SHAPE[1]] += stamp
-        frames += sigma_n * rng.standard_normal(frames.shape)
-        out.append(Sequence(np.round(frames).astype(np.uint16), TIMES.copy(), 90.0, 0.0,
-                            "2017-04-12T04:00:00", seq_id=f"tilt_{k:02d}"))
-        truth.append((106 + x_local, 160 + y_local))
-    return out, truth
-
-
 def test_a_tilted_ellipse_is_calibrated_without_truth_and_its_y_error_goes(tmp_path):
-    seqs, truth = _tilted_sequences(10)
+    seqs, truth = pasted_sequences(10, tilted, float(instrument.star_energy(4.5)), sigma_n=2.0,
+                                   seed=5, prefix="tilt")
     cal = build_calibration(seqs)
     assert cal.model == "gaussian"
     assert cal.correlation == pytest.approx(RHO, abs=0.01)

@@ -12,7 +12,7 @@ import json
 
 import numpy as np
 import pytest
-from psf_render import SHAPE, TIMES, V, gaussian, render_track
+from psf_render import TIMES, V, gaussian, pasted_sequences
 
 from giirs import instrument
 from giirs.cli import main
@@ -26,7 +26,7 @@ from giirs.psf_calibration import (
     circular_width,
     pool_widths,
 )
-from giirs.sequence import Sequence, write_sequence
+from giirs.sequence import write_sequence
 from giirs.width_profile import profile_y_width, star_region, summed_chi2
 
 SIGMA_X, SIGMA_Y = 0.27, 0.36
@@ -35,24 +35,9 @@ X_AT_REF = 120.0
 
 
 def _sequences(n, sigma_n=3.0, seed=0, density=None):
-    """Full-size sequences (24, 256, 330) with the star's rendered stamp pasted in."""
+    """Full-size sequences with the star's rendered stamp pasted in (tests/psf_render.py)."""
     density = gaussian(SIGMA_X, SIGMA_Y) if density is None else density
-    rng = np.random.default_rng(seed)
-    bg = 200.0 + 3.0 * rng.standard_normal((256, 330))
-    out, truth = [], []
-    for k in range(n):
-        y_phase = (k + rng.uniform()) / n - 0.5
-        x_local, y_local = 14.0 + rng.uniform(), 5.0 + y_phase
-        stamp = render_track(x_local, y_local, ENERGY, density, n_sub=10, n_t=6)
-        frames = np.broadcast_to(bg, (24, 256, 330)).copy()
-        r0, c0 = int(X_AT_REF) - 14, 160
-        frames[:, r0:r0 + SHAPE[0], c0:c0 + SHAPE[1]] += stamp
-        frames += sigma_n * rng.standard_normal(frames.shape)
-        seq = Sequence(np.round(frames).astype(np.uint16), TIMES.copy(), 90.0, 0.0,
-                       "2017-04-12T04:00:00", seq_id=f"ell_{k:02d}")
-        out.append(seq)
-        truth.append((r0 + x_local, c0 + y_local))
-    return out, truth
+    return pasted_sequences(n, density, ENERGY, sigma_n=sigma_n, seed=seed, prefix="ell")
 
 
 @pytest.fixture(scope="module")

@@ -10,14 +10,13 @@ import json
 
 import numpy as np
 import pytest
-from psf_render import SHAPE, TIMES, airy, render_track
+from psf_render import airy, pasted_sequences
 
 from giirs import instrument
 from giirs.epsf import EffectivePsf, mixture_epsf
 from giirs.pipeline import PipelineConfig, process
 from giirs.psf_calibration import PsfCalibration, PsfCalibrationError, build_calibration
 from giirs.radial_profile import RADIAL_WIDTHS_PX, start_weights
-from giirs.sequence import Sequence
 
 
 def _gauss(r, s):
@@ -47,35 +46,22 @@ def test_the_mixtures_effective_psf_is_that_of_its_intensity():
         mixture_epsf(w[:-1], smear, RADIAL_WIDTHS_PX)
 
 
-def _airy_sequences(n, sigma_n=2.0, seed=7):
-    rng = np.random.default_rng(seed)
-    bg = 200.0 + 3.0 * rng.standard_normal((256, 330))
-    density = airy(0.87, 0.35)
-    energy = float(instrument.star_energy(4.5))
-    out, truth = [], []
-    for k in range(n):
-        x_local, y_local = 14.0 + rng.uniform(), 5.0 + (k + rng.uniform()) / n - 0.5
-        stamp = render_track(x_local, y_local, energy, density, n_sub=10, n_t=6)
-        frames = np.broadcast_to(bg, (24, 256, 330)).copy()
-        frames[:, 106:106 + SHAPE[0], 160:160 + SHAPE[1]] += stamp
-        frames += sigma_n * rng.standard_normal(frames.shape)
-        out.append(Sequence(np.round(frames).astype(np.uint16), TIMES.copy(), 90.0, 0.0,
-                            "2017-04-12T04:00:00", seq_id=f"airy_{k:02d}"))
-        truth.append(160 + y_local)
-    return out, truth
+def _airy_sequences(n, seed):
+    return pasted_sequences(n, airy(0.87, 0.35), float(instrument.star_energy(4.5)),
+                            sigma_n=2.0, seed=seed, prefix="airy")
 
 
 def test_an_airy_pattern_is_calibrated_as_a_radial_profile_and_its_y_error_goes(tmp_path):
     """12 brute-force obstructed Airy sequences: the criterion takes the radial profile over
     the core + halo, its ring appears as a negative weight, and on 8 other sequences the
     calibrated y errors fall well below the per-sequence estimate's."""
-    cal = build_calibration(_airy_sequences(12)[0])
+    cal = build_calibration(_airy_sequences(12, seed=7)[0])
     assert cal.model == "radial", cal.describe()
     assert min(cal.radial_weights) < 0 and sum(cal.radial_weights) == pytest.approx(1.0)
     assert cal.smear_px == pytest.approx(float(instrument.drift_velocity(0.0)) / 3.0, rel=0.01)
     errors = {"estimate": [], "radial": []}
     seqs, truth = _airy_sequences(8, seed=8)
-    for seq, y_true in zip(seqs, truth, strict=True):
+    for seq, (_, y_true) in zip(seqs, truth, strict=True):
         for name, config in (("estimate", PipelineConfig()), ("radial", cal.apply())):
             star = process(seq, config).stars[0]
             errors[name].append(star.fit.y0 - y_true)
