@@ -167,7 +167,7 @@ def test_a_tilted_ellipse_is_calibrated_without_truth_and_its_y_error_goes(tmp_p
                 assert star.extra["psf"]["model"] == "epsf"
                 assert star.extra["misfit"]["flagged"] is False
     rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in errors.items()}
-    # (seen: 0.0008 against 0.0024 px)
+    # (seen: 0.0009 against 0.0024 px)
     assert rms["tilted"] < 0.5 * rms["axis-aligned"] and rms["tilted"] < 2e-3, rms
     # the file keeps the tilt and checks it
     loaded = PsfCalibration.load(cal.save(tmp_path / "psf.json"))

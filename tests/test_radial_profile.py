@@ -69,7 +69,7 @@ def test_an_airy_pattern_is_calibrated_as_a_radial_profile_and_its_y_error_goes(
                 assert star.extra["psf"]["model"] == "epsf"
                 assert star.extra["misfit"]["flagged"] is False
     rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in errors.items()}
-    # (seen: 0.0018 against 0.0069 px in the calibration's own sequences)
+    # (seen: 0.0018 against 0.0085 px)
     assert rms["radial"] < 0.4 * rms["estimate"] and rms["radial"] < 3e-3, rms
     # the file keeps the profile; a profile that does not sum to one is refused
     path = cal.save(tmp_path / "psf.json")
