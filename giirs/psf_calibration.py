@@ -51,14 +51,19 @@ from giirs.noise_stats import temporal_noise_sigma
 from giirs.radial_profile import RADIAL_WIDTHS_PX, fit_radial_profile, start_weights
 from giirs.width_profile import (
     MAX_CORRELATION,
+    StarSample,
+    circular_width,
+    pool_widths,
     profile_tilted,
     profile_y_width,
     star_region,
     summed_chi2,
 )
 
+# pool_widths, circular_width and StarSample live in giirs.width_profile (re-exported here)
 __all__ = ["FORMAT_VERSION", "PsfCalibration", "PsfCalibrationError", "build_calibration",
-           "pool_widths", "circular_width", "CIRCULAR_TEST_CHI2", "MIN_SEQUENCES"]
+           "pool_widths", "circular_width", "StarSample", "CIRCULAR_TEST_CHI2",
+           "MIN_SEQUENCES"]
 
 #: Version of the calibration file format; :meth:`PsfCalibration.load` refuses others.
 FORMAT_VERSION = 1
@@ -87,8 +92,6 @@ MIN_RADIAL_STARS = 10
 #: and a month of stars would take hours and hold gigabytes of regions; 600 stars pin the
 #: profiles ~5x better than the 24 on which docs/psf_mismatch.md meets its sigma_n = 0 goal.
 MAX_PROFILE_STARS = 600
-#: Seed of that sample (a calibration is reproducible from its inputs).
-SAMPLE_SEED = 20001
 #: Fewest usable fits a calibration is built from: fewer cannot cover the y phases.
 MIN_SEQUENCES = 3
 #: Plausible PSF widths, pixels: beyond them the file is taken as corrupt, not as a PSF.
@@ -373,28 +376,6 @@ def _radial_from(params: Mapping[str, Any], number: Any, fail: Any
             tuple(float(v) for v in weights))
 
 
-def pool_widths(widths: np.ndarray, covariances: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Information-weighted mean of per-sequence width estimates.
-
-    Parameters
-    ----------
-    widths : ndarray, shape (K, 2)
-        (sigma_x, sigma_y) of each fit, pixels.
-    covariances : ndarray, shape (K, 2, 2)
-        Their covariances, pixels^2.
-
-    Returns
-    -------
-    mean : ndarray, shape (2,)
-    covariance : ndarray, shape (2, 2)
-        (sum_k C_k^-1)^-1, the covariance of the mean.
-    """
-    info = np.linalg.inv(covariances)
-    total = info.sum(axis=0)
-    cov = np.linalg.inv(total)
-    return cov @ np.einsum("kij,kj->i", info, widths), cov
-
-
 def _usable(star: Any) -> tuple[np.ndarray, np.ndarray] | None:
     psf = star.extra.get("psf")
     if not psf or psf.get("mode") != "estimate_xy":
@@ -509,25 +490,6 @@ def build_calibration(sequences: Iterable[Any], config: Any = None, *,
     return _radial_choice(parametric, regions, gauss_config.psf, config)
 
 
-class StarSample:
-    """A uniform random sample of at most ``size`` items from a stream of unknown length
-    (reservoir sampling, Vitter's algorithm R, seeded by :data:`SAMPLE_SEED`); an item is
-    made (``offer(make)``) only when it is kept, the last kept replacing a random one."""
-
-    def __init__(self, size: int) -> None:
-        self.size, self.items, self.seen = size, [], 0
-        self._rng = np.random.default_rng(SAMPLE_SEED)
-
-    def offer(self, make: Any) -> None:
-        self.seen += 1
-        if len(self.items) < self.size:
-            self.items.append(make())
-            return
-        j = int(self._rng.integers(self.seen))
-        if j < self.size:
-            self.items[j] = make()
-
-
 def _radial_choice(parametric: PsfCalibration, regions: list, psf: Any, config: Any
                    ) -> PsfCalibration:
     """The radial profile (:mod:`giirs.radial_profile`, started from the parametric
@@ -574,35 +536,6 @@ def _tilt(regions: list, psf: Any, sigma_x: float, sigma_y: float,
         if math.isfinite(found[f"{axis}_err"]):
             out[f"{axis}_err"] = found[f"{axis}_err"]
     return out
-
-
-def circular_width(mean: np.ndarray, covariance: np.ndarray) -> tuple[float, float, float]:
-    """The one width of a circular PSF from pooled (sigma_x, sigma_y), and the test of it.
-
-    The generalised least-squares mean s = (1^T C^-1 m) / (1^T C^-1 1), with its standard
-    error (1^T C^-1 1)^-1/2: the maximum likelihood of the pooled fits with the widths equal.
-
-    Parameters
-    ----------
-    mean : ndarray, shape (2,)
-        Pooled (sigma_x, sigma_y), pixels (:func:`pool_widths`).
-    covariance : ndarray, shape (2, 2)
-        Their covariance, pixels^2.
-
-    Returns
-    -------
-    sigma, error : float
-        The circular width and its standard error, pixels.
-    z2 : float
-        (sigma_x - sigma_y)^2 over its variance: chi-square with one degree of freedom if the
-        PSF is circular.
-    """
-    info = np.linalg.inv(covariance)
-    weight = float(info.sum())
-    sigma = float(info.sum(axis=0) @ mean) / weight
-    diff = float(mean[0] - mean[1])
-    var_diff = float(covariance[0, 0] + covariance[1, 1] - 2.0 * covariance[0, 1])
-    return sigma, float(np.sqrt(1.0 / weight)), diff * diff / var_diff
 
 
 def _usable_halo(star: Any) -> tuple[np.ndarray, np.ndarray] | None:

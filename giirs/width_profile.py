@@ -1,15 +1,17 @@
-"""The joint likelihood of a PSF's y width over many stars: held fits' chi-square against it.
+"""The joint likelihood of a PSF's shape over many stars: pooled widths and held fits' profiles.
 
 A calibration (:mod:`giirs.psf_calibration`) pools every star's own width estimate by its
-information, one Gauss-Newton step of the joint likelihood in which the widths are common:
-exact when each estimate is Gaussian about the truth. A y width from one sequence is not
+information (:func:`pool_widths`, :func:`circular_width`), one Gauss-Newton step of the joint
+likelihood in which the widths are common: exact when each estimate is Gaussian about the
+truth. A y width from one sequence is not
 (the track keeps one sub-pixel y phase, and at most phases the y width and the y position
 change the pixels alike), and for a narrow PSF the pooled y width lands several standard
 errors from the joint likelihood's maximum (0.2048 +- 0.0011 px for a 0.20 px Gaussian,
 docs/psf_mismatch.md). Here that maximum is found directly: every star's region is fitted
 again with the widths held, and the chi-square summed over the stars is minimised over the y
 width by parabolas through three widths a standard error apart, moved until the minimum lies
-between them (:func:`profile_y_width`).
+between them (:func:`profile_y_width`); a tilted ellipse's correlation and widths likewise
+(:func:`profile_tilted`), on a uniform sample of the stars (:class:`StarSample`).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Sequence as Seq
+from typing import Any
 
 import numpy as np
 
@@ -27,6 +30,7 @@ from giirs.noise_stats import temporal_noise_sigma
 from giirs.tracks import roi_for_track
 
 __all__ = ["StarRegion", "star_region", "summed_chi2", "profile_y_width", "parabola_minimum",
+           "pool_widths", "circular_width", "StarSample", "SAMPLE_SEED",
            "profile_tilted", "CORRELATION_STEP", "MAX_CORRELATION", "WIDTH_STEP_PX",
            "TILT_ROUNDS",
            "PROFILE_MAX_MOVES", "PROFILE_STEP_TOLERANCE"]
@@ -38,6 +42,9 @@ PROFILE_MAX_MOVES = 6
 #: standard error (the pipeline's 0.05 leaves a chi-square error of up to ~0.25 a star, which
 #: summed over the stars would blur a parabola whose unit is one).
 PROFILE_STEP_TOLERANCE = 1e-3
+#: Seed of the profiles' star sample (:class:`StarSample`: a calibration is reproducible from
+#: its inputs).
+SAMPLE_SEED = 20001
 #: First step of the correlation's profile: a few standard errors of it for a day's stars.
 CORRELATION_STEP = 0.05
 #: Correlations beyond this are not searched: the ellipse would be a line.
@@ -234,3 +241,73 @@ def profile_tilted(regions: Seq[StarRegion], psf: PsfFitConfig, sigma_x: float,
     saved = chi2(float(sigma_x), float(sigma_y), 0.0) - chi2(p["sigma_x"], p["sigma_y"],
                                                               p["correlation"])
     return {**p, **{f"{n}_err": errors.get(n, float("nan")) for n in p}, "chi2_saved": saved}
+
+
+def pool_widths(widths: np.ndarray, covariances: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Information-weighted mean of per-sequence width estimates.
+
+    Parameters
+    ----------
+    widths : ndarray, shape (K, 2)
+        (sigma_x, sigma_y) of each fit, pixels.
+    covariances : ndarray, shape (K, 2, 2)
+        Their covariances, pixels^2.
+
+    Returns
+    -------
+    mean : ndarray, shape (2,)
+    covariance : ndarray, shape (2, 2)
+        (sum_k C_k^-1)^-1, the covariance of the mean.
+    """
+    info = np.linalg.inv(covariances)
+    total = info.sum(axis=0)
+    cov = np.linalg.inv(total)
+    return cov @ np.einsum("kij,kj->i", info, widths), cov
+
+
+def circular_width(mean: np.ndarray, covariance: np.ndarray) -> tuple[float, float, float]:
+    """The one width of a circular PSF from pooled (sigma_x, sigma_y), and the test of it.
+
+    The generalised least-squares mean s = (1^T C^-1 m) / (1^T C^-1 1), with its standard
+    error (1^T C^-1 1)^-1/2: the maximum likelihood of the pooled fits with the widths equal.
+
+    Parameters
+    ----------
+    mean : ndarray, shape (2,)
+        Pooled (sigma_x, sigma_y), pixels (:func:`pool_widths`).
+    covariance : ndarray, shape (2, 2)
+        Their covariance, pixels^2.
+
+    Returns
+    -------
+    sigma, error : float
+        The circular width and its standard error, pixels.
+    z2 : float
+        (sigma_x - sigma_y)^2 over its variance: chi-square with one degree of freedom if the
+        PSF is circular.
+    """
+    info = np.linalg.inv(covariance)
+    weight = float(info.sum())
+    sigma = float(info.sum(axis=0) @ mean) / weight
+    diff = float(mean[0] - mean[1])
+    var_diff = float(covariance[0, 0] + covariance[1, 1] - 2.0 * covariance[0, 1])
+    return sigma, float(np.sqrt(1.0 / weight)), diff * diff / var_diff
+
+
+class StarSample:
+    """A uniform random sample of at most ``size`` items from a stream of unknown length
+    (reservoir sampling, Vitter's algorithm R, seeded by :data:`SAMPLE_SEED`); an item is
+    made (``offer(make)``) only when it is kept, the last kept replacing a random one."""
+
+    def __init__(self, size: int) -> None:
+        self.size, self.items, self.seen = size, [], 0
+        self._rng = np.random.default_rng(SAMPLE_SEED)
+
+    def offer(self, make: Any) -> None:
+        self.seen += 1
+        if len(self.items) < self.size:
+            self.items.append(make())
+            return
+        j = int(self._rng.integers(self.seen))
+        if j < self.size:
+            self.items[j] = make()
