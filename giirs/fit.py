@@ -52,11 +52,16 @@ MIN_FIT_FRAMES = 6
 #: fits (the PSF-as-nuisance cost, up to 1.18x in eps_o, is not paid); a width off by a sixth
 #: is estimated wherever it matters (docs/psf.md).
 WIDTH_TEST_CHI2 = 4.0
-#: Default ``PsfFitConfig.halo_test_chi2``: a single-width fit whose residuals reject it
-#: (``p_chi2`` < ``MISFIT_P_VALUE``) is refitted with a core + halo; the two more parameters
+#: Default ``PsfFitConfig.halo_test_chi2``: a single-width fit whose residuals doubt it
+#: (``p_chi2`` < ``HALO_TRY_P_VALUE``) is refitted with a core + halo; the two more parameters
 #: stay when they lower the chi-square by more than 2 ln(2000) ~ 15 (the Bayesian criterion for
 #: the ~2000 pixel values of a fit).
 HALO_TEST_CHI2 = 15.0
+#: The core + halo is tried when the single width's chi-square test gives a p-value below
+#: this: over ~2000 pixel values that test has little power against this one alternative, so a
+#: gate at MISFIT_P_VALUE missed most core + halo PSFs that the refit would have caught; the
+#: refit costs one more fit in 1 of 20 right-model fits, and HALO_TEST_CHI2 still decides.
+HALO_TRY_P_VALUE = 0.05
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,8 +87,9 @@ class PsfFitConfig:
         (model choice, docs/psf.md). Default ``WIDTH_TEST_CHI2``; None keeps the estimate
         always.
     halo_test_chi2 : float or None
-        With ``psf_mode="estimate"``: a fit the chi-square test rejects is redone with a core +
-        halo model (``"core_halo"``), kept when the chi-square drops by more than this
+        With ``psf_mode="estimate"``: a fit whose chi-square test gives p below
+        ``HALO_TRY_P_VALUE`` is redone with a core + halo model (``"core_halo"``), kept when
+        the chi-square drops by more than this
         (default ``HALO_TEST_CHI2``; None: never).
     halo_sigma_px, halo_weight : float or None, float
         A halo held with the width (``psf_mode="fixed"``, from a core + halo calibration): the
@@ -355,7 +361,7 @@ def fit_track_psf(
                                     config.shot_noise_gain), 1)
     result = _assemble(model, fit, init.t_ref, n, config, pval, p_width)
     if (config.psf_mode == "estimate" and config.halo_test_chi2 is not None
-            and result.p_chi2 < MISFIT_P_VALUE):
+            and result.p_chi2 < HALO_TRY_P_VALUE):
         halo_config = dataclasses.replace(config, psf_mode="core_halo",
                                           sigma_psf=float(result.psf_sigma[0]),
                                           sigma_y_psf=None)

@@ -120,6 +120,40 @@ def test_core_halo_model_is_chosen_for_a_moffat_and_removes_most_of_its_y_bias()
         assert fit.trust_record()["psf"]["model"] == "core_halo"
 
 
+def test_core_halo_is_tried_where_the_chi_square_test_only_doubts_the_single_width(
+        monkeypatch):
+    # A fainter Moffat (20 noise draws): the single width's chi-square test gives p between
+    # 1e-3 and 0.05 in many draws, where the core + halo still saves more than HALO_TEST_CHI2.
+    # Gated at the misfit flag's p < 1e-3 the refit was tried in hardly any of them. The right
+    # Gaussian never keeps a halo: the Bayesian criterion, not the gate, decides.
+    from psf_render import moffat
+
+    import giirs.fit as fit_module
+
+    x_ref, y0, sigma_n = 14.37, 5.3, 4.0
+    rng = np.random.default_rng(3)
+    draws = {}
+    for name, psf in (("moffat", moffat(0.7, 2.5)), ("gaussian", gaussian(0.3))):
+        clean = render_track(x_ref, y0, 500.0, psf, n_sub=16, n_t=8) + 200.0
+        draws[name] = [clean + sigma_n * rng.standard_normal(clean.shape) for _ in range(20)]
+
+    def fits(name):
+        return [fit_track_psf(c, TIMES, _seed(x_ref, y0), noise_sigma=sigma_n)
+                for c in draws[name]]
+
+    default = fits("moffat")
+    right = fits("gaussian")
+    monkeypatch.setattr(fit_module, "HALO_TRY_P_VALUE", fit_module.MISFIT_P_VALUE)
+    gated = fits("moffat")
+
+    def rms_y(fs):
+        return float(np.sqrt(np.mean([(f.y0 - y0) ** 2 for f in fs])))
+
+    halos = [sum(f.psf_mode == "core_halo" for f in fs) for fs in (default, gated, right)]
+    assert halos[0] >= 7 and halos[1] <= 3 and halos[2] == 0, halos
+    assert rms_y(default) < 0.8 * rms_y(gated), (rms_y(default), rms_y(gated))
+
+
 @pytest.mark.parametrize("psf_mode", ["estimate", "estimate_xy", "core_halo"])
 def test_every_psf_mode_survives_the_levenberg_marquardt_fallback(psf_mode):
     # one evaluation allowed: the Gauss-Newton steps give way to MINPACK at once
