@@ -122,6 +122,7 @@ def key_value_chunk(entity: str, values: dict[str, Any],
     rerun.chunk.Chunk
     """
     columns = dict(components or {})
+    by_type: dict[pa.DataType, tuple[list[str], list[list[Any]]]] = {}
     for key, value in values.items():
         if value is None:
             continue
@@ -130,7 +131,15 @@ def key_value_chunk(entity: str, values: dict[str, Any],
         arrow_type = _VALUE_TYPES.get(type(value))
         if arrow_type is None:
             value, arrow_type = to_json(value), _TEXT
-        columns[rr.ComponentDescriptor(key)] = pa.array([[value]], arrow_type)
+        keys, cells = by_type.setdefault(arrow_type, ([], []))
+        keys.append(key)
+        cells.append([value])
+    # One Arrow array per type, sliced per key: building an array costs ~50 us whatever its
+    # length, a slice ~3 us (a summary has ~50 keys of 3-4 types).
+    for arrow_type, (keys, cells) in by_type.items():
+        array = pa.array(cells, arrow_type)
+        for k, key in enumerate(keys):
+            columns[rr.ComponentDescriptor(key)] = array.slice(k, 1)
     return chunk_from_arrow(entity, {}, columns)
 
 

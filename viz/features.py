@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+import statistics
 from collections import Counter
 from collections.abc import Iterable
 from typing import Any
@@ -192,12 +193,19 @@ class FeatureAccumulator:
 
 
 def _slope(t: np.ndarray, v: np.ndarray) -> float:
-    """Least-squares slope of ``v`` against ``t`` (NaN with fewer than two distinct times)."""
-    t, v = np.asarray(t, float), np.asarray(v, float)
-    ok = np.isfinite(t) & np.isfinite(v)
-    if np.count_nonzero(ok) < 2 or np.ptp(t[ok]) == 0:
+    """Least-squares slope of ``v`` against ``t`` (NaN with fewer than two distinct times).
+
+    In plain Python: for the ~24 values of a sequence, numpy's per-call overhead is most of
+    the cost.
+    """
+    pairs = [(a, b) for a, b in zip(np.asarray(t, float).tolist(), np.asarray(v, float).tolist(),
+                                    strict=True) if math.isfinite(a) and math.isfinite(b)]
+    if len(pairs) < 2 or len({a for a, _ in pairs}) < 2:
         return math.nan
-    return float(np.polyfit(t[ok], v[ok], 1)[0])
+    t_mean = math.fsum(a for a, _ in pairs) / len(pairs)
+    v_mean = math.fsum(b for _, b in pairs) / len(pairs)
+    return (math.fsum((a - t_mean) * (b - v_mean) for a, b in pairs)
+            / math.fsum((a - t_mean) ** 2 for a, _ in pairs))
 
 
 def frame_features(frames: np.ndarray, times: np.ndarray | None = None) -> dict[str, Any]:
@@ -236,7 +244,7 @@ def frame_features(frames: np.ndarray, times: np.ndarray | None = None) -> dict[
         "saturated_area_px": float(area.mean()) if c else math.nan,
         "saturated_area_max_px": int(area.max()) if c else 0,
         "saturated_growth_px_s": _slope(t, area),
-        "background": float(np.median(level)) if c else math.nan,
+        "background": statistics.median(level.tolist()) if c else math.nan,
         "background_trend": _slope(t, level),
     }
 
