@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 from tqdm import tqdm
 
-__all__ = ["PARALLEL_MIN_ITEMS", "parallel_map"]
+__all__ = ["PARALLEL_MIN_ITEMS", "parallel_imap", "parallel_map"]
 
 #: Items at or above which :func:`parallel_map` uses two processes when not told: below it,
 #: starting the workers (an import of numpy, scipy and astropy each) costs more than it saves.
@@ -25,15 +25,15 @@ PARALLEL_MIN_ITEMS: int = 200
 CHUNK_ITEMS: int = 4
 
 
-def parallel_map(
+def parallel_imap(
     fn: Callable[[Any], Any],
     items: Iterable[Any],
     *,
     workers: int | None = None,
     progress: bool = False,
     desc: str = "cases",
-) -> list:
-    """``[fn(item) for item in items]``, over ``workers`` processes.
+) -> Iterator[Any]:
+    """``fn(item)`` for each item, yielded in item order as the ``workers`` processes finish.
 
     Parameters
     ----------
@@ -48,10 +48,10 @@ def parallel_map(
     desc : str
         The progress bar's label.
 
-    Returns
-    -------
-    list
-        The results, in item order.
+    Yields
+    ------
+    Any
+        The results, in item order (the workers stop when the generator is closed).
     """
     items = list(items)
     if workers is None:
@@ -61,6 +61,25 @@ def parallel_map(
             results = map(fn, items)
         else:
             pool = stack.enter_context(concurrent.futures.ProcessPoolExecutor(workers))
+            stack.callback(pool.shutdown, cancel_futures=True)  # closed early: stop queued work
             results = pool.map(fn, items, chunksize=CHUNK_ITEMS)
-        return list(tqdm(results, total=len(items), desc=desc, disable=not progress,
-                         leave=False))
+        yield from tqdm(results, total=len(items), desc=desc, disable=not progress,
+                        leave=False)
+
+
+def parallel_map(
+    fn: Callable[[Any], Any],
+    items: Iterable[Any],
+    *,
+    workers: int | None = None,
+    progress: bool = False,
+    desc: str = "cases",
+) -> list:
+    """``[fn(item) for item in items]``, over ``workers`` processes (:func:`parallel_imap`).
+
+    Returns
+    -------
+    list
+        The results, in item order.
+    """
+    return list(parallel_imap(fn, items, workers=workers, progress=progress, desc=desc))

@@ -46,8 +46,14 @@ from typing import Any
 import numpy as np
 from scipy.special import expit  # the logistic function, without exp overflow warnings
 
+from giirs.calibration_pass import (
+    SequenceFits,
+    calibration_configs,
+    fit_files,
+    fit_sequence,
+    release_files,
+)
 from giirs.epsf import MAX_RADIAL_WEIGHT, HeldPsf
-from giirs.noise_stats import temporal_noise_sigma
 from giirs.radial_profile import RADIAL_WIDTHS_PX, fit_radial_profile, start_weights
 from giirs.width_profile import (
     MAX_CORRELATION,
@@ -56,12 +62,12 @@ from giirs.width_profile import (
     pool_widths,
     profile_tilted,
     profile_y_width,
-    star_region,
     summed_chi2,
 )
 
 # pool_widths, circular_width and StarSample live in giirs.width_profile (re-exported here)
 __all__ = ["FORMAT_VERSION", "PsfCalibration", "PsfCalibrationError", "build_calibration",
+           "calibrate_files", "pool_calibration",
            "pool_widths", "circular_width", "StarSample", "CIRCULAR_TEST_CHI2",
            "MIN_SEQUENCES"]
 
@@ -376,21 +382,6 @@ def _radial_from(params: Mapping[str, Any], number: Any, fail: Any
             tuple(float(v) for v in weights))
 
 
-def _usable(star: Any) -> tuple[np.ndarray, np.ndarray] | None:
-    psf = star.extra.get("psf")
-    if not psf or psf.get("mode") != "estimate_xy":
-        return None
-    try:
-        w = np.array([psf["sigma"], psf["sigma_y"]], float)
-        c = np.array(psf["covariance"], float)
-    except (KeyError, TypeError, ValueError):
-        return None
-    if not (np.all(np.isfinite(w)) and c.shape == (2, 2) and np.all(np.isfinite(c))
-            and np.linalg.det(c) > 0 and c[0, 0] > 0):
-        return None
-    return w, c
-
-
 def build_calibration(sequences: Iterable[Any], config: Any = None, *,
                       names: Iterable[str] | None = None) -> PsfCalibration:
     """Calibrate the PSF widths from many sequences (no truth needed).
@@ -416,40 +407,73 @@ def build_calibration(sequences: Iterable[Any], config: Any = None, *,
     ValueError
         If fewer than ``MIN_SEQUENCES`` fits could be pooled.
     """
+    return pool_calibration((fit_sequence(seq, config) for seq in sequences), config,
+                            names=names)
+
+
+def calibrate_files(paths: Iterable[str | os.PathLike[str]], config: Any = None, *,
+                    workers: int | None = None, progress: bool = False,
+                    on_skip: Any = None) -> PsfCalibration:
+    """:func:`build_calibration` of sequence files, their first pass over worker processes.
+
+    Parameters
+    ----------
+    paths : iterable of path-like
+        Sequence files; the calibration names them as its inputs.
+    config : PipelineConfig, optional
+    workers : int, optional
+        Processes for the first pass (:func:`giirs.calibration_pass.fit_files`); the profiles
+        that follow refit at most ``MAX_PROFILE_STARS`` stars in this process. The result
+        does not depend on it.
+    progress : bool
+        A progress bar of the first pass on standard error.
+    on_skip : callable, optional
+        ``on_skip(message)`` for each unreadable file, which is left out.
+
+    Returns
+    -------
+    PsfCalibration
+
+    Raises
+    ------
+    ValueError
+        If fewer than ``MIN_SEQUENCES`` fits could be pooled.
+    """
+    def read() -> Iterable[SequenceFits]:
+        for fits in fit_files(paths, config, workers=workers, progress=progress):
+            if fits.skipped:
+                if on_skip is not None:
+                    on_skip(fits.skipped)
+                continue
+            yield fits
+
+    return pool_calibration(read(), config)
+
+
+def pool_calibration(passes: Iterable[SequenceFits], config: Any = None, *,
+                     names: Iterable[str] | None = None) -> PsfCalibration:
+    """The calibration from the first pass of every sequence (:func:`build_calibration`);
+    ``names`` are recorded as its inputs (default each pass's name: SEQIDs, or file names)."""
     from giirs import __version__
-    from giirs.pipeline import PipelineConfig, process
+    from giirs.pipeline import PipelineConfig
 
     config = PipelineConfig() if config is None else config
-
-    def variant(mode: str) -> Any:
-        return dataclasses.replace(config, psf=dataclasses.replace(
-            config.psf, psf_mode=mode, width_test_chi2=None, halo_test_chi2=None,
-            sigma_y_psf=None, halo_sigma_px=None, halo_weight=0.0))
-
-    gauss_config, halo_config = variant("estimate_xy"), variant("core_halo")
+    gauss_config, _ = calibration_configs(config)
     widths, covs, seen = [], [], []
     shapes, shape_covs, chi2_saved = [], [], []
     # a uniform sample of the usable stars' regions, for the profiles of the joint likelihood
     regions = StarSample(MAX_PROFILE_STARS)
-    for seq in sequences:
-        seen.append(seq.seq_id)
-        gauss = process(seq, gauss_config).stars
-        halo = process(seq, halo_config).stars
-        noise = None
-        for star in gauss:
-            got = _usable(star)
-            if got is not None:
-                widths.append(got[0])
-                covs.append(got[1])
-                if noise is None:
-                    noise = temporal_noise_sigma(seq.frames)
-                regions.offer(lambda s=seq, f=star.fit, n=noise: star_region(s, f, n))
-        for g, h in zip(gauss, halo, strict=False):
-            got = _usable_halo(h)
-            if got is not None and g.extra.get("misfit") and h.extra.get("misfit"):
-                shapes.append(got[0])
-                shape_covs.append(got[1])
-                chi2_saved.append(g.extra["misfit"]["chi2"] - h.extra["misfit"]["chi2"])
+    for fits in passes:
+        seen.append(fits.name)
+        for k, (w, c) in enumerate(fits.widths):
+            widths.append(w)
+            covs.append(c)
+            regions.offer(lambda f=fits, k=k: f.region(k))
+        for t, c, saved in fits.shapes:
+            shapes.append(t)
+            shape_covs.append(c)
+            chi2_saved.append(saved)
+    release_files()
     if len(widths) < MIN_SEQUENCES:
         raise ValueError(f"a PSF calibration needs at least {MIN_SEQUENCES} fitted stars, "
                          f"got {len(widths)} from {len(seen)} sequences")
@@ -536,18 +560,3 @@ def _tilt(regions: list, psf: Any, sigma_x: float, sigma_y: float,
         if math.isfinite(found[f"{axis}_err"]):
             out[f"{axis}_err"] = found[f"{axis}_err"]
     return out
-
-
-def _usable_halo(star: Any) -> tuple[np.ndarray, np.ndarray] | None:
-    shape = (star.extra.get("psf") or {}).get("shape")
-    if not shape:
-        return None
-    try:
-        t = np.array(shape["params"], float)
-        c = np.array(shape["covariance"], float)
-    except (KeyError, TypeError, ValueError):
-        return None
-    if not (t.shape == (3,) and c.shape == (3, 3) and np.all(np.isfinite(t))
-            and np.all(np.isfinite(c)) and np.all(np.linalg.eigvalsh(c) > 0)):
-        return None
-    return t, c

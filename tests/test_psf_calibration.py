@@ -184,6 +184,32 @@ def test_calibrate_and_process_commands(tmp_path, sequences, capsys):
     assert main(["calibrate", "--out", str(out)]) == 2
 
 
+def test_calibrating_files_over_two_worker_processes_gives_the_calibration_in_memory(
+        tmp_path, sequences, calibration):
+    """The first pass over a real process pool, a bad file among the good ones, the regions
+    of the profiles cut again from the files: the calibration of the same sequences in
+    memory, to the last digit."""
+    from giirs.psf_calibration import calibrate_files
+
+    paths = []
+    for seq in sequences[0]:
+        paths.append(write_sequence(seq, tmp_path / f"{seq.seq_id}.npz"))
+    (tmp_path / "junk.npz").write_bytes(b"not a sequence")
+    paths.insert(3, tmp_path / "junk.npz")
+    skipped = []
+    found = calibrate_files(paths, workers=2, on_skip=skipped.append)
+    assert len(skipped) == 1 and "junk.npz" in skipped[0]
+
+    def fields(cal):
+        doc = cal.to_dict()
+        doc["built_from"] = {k: v for k, v in doc["built_from"].items()
+                             if k not in ("created", "inputs")}
+        return doc
+
+    assert fields(found) == fields(calibration)
+    assert found.inputs == tuple(f"ell_{k:02d}.npz" for k in range(14))
+
+
 def test_a_moffat_is_calibrated_as_core_and_halo_and_its_y_bias_goes():
     from psf_render import moffat
 

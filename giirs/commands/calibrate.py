@@ -11,11 +11,18 @@ be fitted, 2 for a usage error.
 from __future__ import annotations
 
 import argparse
-import dataclasses
+import os
 import sys
 from pathlib import Path
 
-from giirs.commands.options import add_command, add_inputs, find_inputs
+from giirs.commands.options import (
+    add_command,
+    add_inputs,
+    add_progress_option,
+    find_inputs,
+    positive_int,
+)
+from giirs.parallel import PARALLEL_MIN_ITEMS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -38,11 +45,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_inputs(p)
     p.add_argument("--out", type=Path, required=True, metavar="FILE",
                    help="the calibration file to write, e.g. psf.json")
+    p.add_argument("--workers", type=positive_int, default=None,
+                   help="local processes for the fits of every sequence (default: one per core "
+                        f"from {PARALLEL_MIN_ITEMS} files on, else 1); the result does not "
+                        "depend on it")
+    add_progress_option(p)
 
 
 def run(args: argparse.Namespace) -> int:
-    from giirs.psf_calibration import build_calibration
-    from giirs.sequence import SequenceError, read_sequence
+    from giirs.psf_calibration import calibrate_files
 
     if not args.inputs and not args.files_from:
         print("giirs calibrate: no input given (SEQ ... or --files-from LIST)", file=sys.stderr)
@@ -54,28 +65,23 @@ def run(args: argparse.Namespace) -> int:
     paths = find_inputs(args, "calibrate")
     if paths is None:
         return 2
-    names: list[str] = []
+    workers = args.workers
+    if workers is None:
+        workers = (os.cpu_count() or 1) if len(paths) >= PARALLEL_MIN_ITEMS else 1
+    skipped: list[str] = []
 
-    def sequences():
-        from tqdm import tqdm
-
-        # the first pass (two fits a sequence) is most of the time; the profiles follow it
-        for path in tqdm(paths, desc="calibrate", unit="seq", disable=not sys.stderr.isatty()):
-            try:
-                seq = read_sequence(path)
-            except SequenceError as exc:
-                print(f"skipped: {exc}", file=sys.stderr)
-                continue
-            names.append(path.name)
-            yield seq
+    def skip(message: str) -> None:
+        skipped.append(message)
+        print(f"skipped: {message}", file=sys.stderr)
 
     try:
-        calibration = build_calibration(sequences())
+        # the progress bar follows the first pass (two fits a sequence), most of the time
+        calibration = calibrate_files(paths, workers=workers, on_skip=skip,
+                                      progress=sys.stderr.isatty() and not args.no_progress)
     except ValueError as exc:
         print(f"giirs calibrate: {exc}", file=sys.stderr)
         return 1
-    calibration = dataclasses.replace(calibration, inputs=tuple(names))  # file names, not SEQIDs
     calibration.save(args.out)
     print(f"{args.out}: {calibration.describe()} from {calibration.n_sequences} stars of "
-          f"{len(names)} sequences")
+          f"{len(paths) - len(skipped)} sequences")
     return 0
