@@ -62,6 +62,11 @@ HALO_TEST_CHI2 = 15.0
 #: gate at MISFIT_P_VALUE missed most core + halo PSFs that the refit would have caught; the
 #: refit costs one more fit in 1 of 20 right-model fits, and HALO_TEST_CHI2 still decides.
 HALO_TRY_P_VALUE = 0.05
+#: The core + halo's first evaluations, after which an attempt that has not lowered the
+#: chi-square by half of HALO_TEST_CHI2 is given up: on the simulator's Gaussian stars the
+#: attempts had saved at most 4.9 by then and 6.4 at the end, after up to 32 evaluations; on
+#: Moffat stars they had saved more than 37 after two (docs/psf.md).
+HALO_TRIAL_EVALUATIONS = 6
 
 
 @dataclasses.dataclass(frozen=True)
@@ -368,9 +373,16 @@ def fit_track_psf(
         halo_model = model.variant(halo_config)
         try:
             halo_fit = _fit(halo_model, halo_model.initial(fit.p[:4]), fit.use, halo_config,
-                            refit_outliers=False)
-            halo = _assemble(halo_model, _settled(halo_model, halo_fit, halo_config),
-                             init.t_ref, n, halo_config, pval)
+                            refit_outliers=False, budget=HALO_TRIAL_EVALUATIONS)
+            # (the frames' reduced chi-squares, over the same pixels in both models)
+            saved = halo_model.k_used * float(np.sum(fit.chi2[fit.use])
+                                              - np.sum(halo_fit.chi2[halo_fit.use]))
+            if not halo_fit.success and saved > 0.5 * config.halo_test_chi2:
+                more = _fit(halo_model, halo_fit.p, fit.use, halo_config, refit_outliers=False)
+                halo_fit = more._replace(nfev=more.nfev + halo_fit.nfev)
+            halo = None if not halo_fit.success else _assemble(
+                halo_model, _settled(halo_model, halo_fit, halo_config), init.t_ref, n,
+                halo_config, pval)
         except (ValueError, np.linalg.LinAlgError):  # the single width's fit stands
             halo = None
         if halo is not None:
@@ -464,13 +476,15 @@ _Fit = namedtuple("_Fit", "p p_eval normal covariance success message chi2 use n
 
 
 def _fit(model: TrackModel, p: np.ndarray, use: np.ndarray, config: PsfFitConfig,
-         refit_outliers: bool = True) -> _Fit:
+         refit_outliers: bool = True, budget: int | None = None) -> _Fit:
     """Gauss-Newton on ``model`` from p over the frames ``use``, and once more without the
-    frames it cannot explain (impulse hit, crossing neighbour)."""
+    frames it cannot explain (impulse hit, crossing neighbour); with a ``budget``, a trial
+    of that many evaluations (``giirs.track_solver.gauss_newton``)."""
     nfev = 0
     for attempt in range(2 if refit_outliers else 1):
         model.select(use)
-        p, p_eval, normal, cov, n_eval, success, message = gauss_newton(model, p, config)
+        p, p_eval, normal, cov, n_eval, success, message = gauss_newton(model, p, config,
+                                                                        budget)
         nfev += n_eval
         chi2 = model.frame_chi2(p_eval)
         if not refit_outliers:

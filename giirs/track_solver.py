@@ -62,9 +62,9 @@ def step_tolerance(inverse: np.ndarray, config: PsfFitConfig) -> tuple[np.ndarra
     return std, np.maximum(config.step_tolerance * std, MIN_STEP)
 
 
-def gauss_newton(model: TrackModel, p: np.ndarray, config
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, int, bool,
-                            str]:
+def gauss_newton(model: TrackModel, p: np.ndarray, config, budget: int | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None, int,
+                            bool, str]:
     """Minimise the variable-projection residuals over the non-linear parameters.
 
     Plain Gauss-Newton steps (halved while they raise the sum of squares) from a seed that is
@@ -78,6 +78,10 @@ def gauss_newton(model: TrackModel, p: np.ndarray, config
     the first, so the evaluation that would only confirm the convergence is spared).
     MINPACK's Levenberg-Marquardt (``least_squares(method="lm")``) takes over when the steps
     fail, e.g. from a poor seed.
+
+    With a ``budget`` (a trial, which the caller continues or gives up on), the steps stop
+    after that many evaluations and nothing takes over: an unconverged trial returns its last
+    point, no normal matrix, and ``success`` False.
 
     Returns
     -------
@@ -106,7 +110,8 @@ def gauss_newton(model: TrackModel, p: np.ndarray, config
     nfev = 1
     why = "Gauss-Newton: out of evaluations"
     last = None  # the last full step's largest part, in standard errors
-    while nfev < config.max_nfev:
+    limit = config.max_nfev if budget is None else min(budget, config.max_nfev)
+    while nfev < limit:
         normal, grad = model.normal_equations(p)
         try:
             inverse, step = _inverse_and_step(normal, grad)
@@ -144,6 +149,8 @@ def gauss_newton(model: TrackModel, p: np.ndarray, config
             why = "Gauss-Newton: no descent"
             break  # no descent along the Gauss-Newton direction
         p, r, ss = trial, r_new, ss_new
+    if budget is not None:
+        return p, p, None, None, nfev, False, why
     res = least_squares(model.residuals, p, jac=model.jacobian, method="lm",
                         max_nfev=config.max_nfev, ftol=LM_FTOL, xtol=LM_XTOL,
                         x_scale=PARAM_SCALE[: model.n_params])

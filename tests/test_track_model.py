@@ -147,3 +147,25 @@ def test_track_profiles_are_the_one_dimensional_profiles(smear):
     assert held[2] is None and held[5] is None
     for a, b in zip(held[:2] + held[3:5], want, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15)
+
+
+def test_a_trial_budget_stops_the_steps_and_its_continuation_reaches_the_same_minimum():
+    # giirs.fit tries a core + halo on a budget (HALO_TRIAL_EVALUATIONS) and continues it only
+    # when it already pays: stopped early, the trial hands back its last point with no
+    # Levenberg-Marquardt after it, and the steps from there end where those from the start do.
+    from giirs.track_solver import MAX_HALVINGS, gauss_newton
+
+    config = PsfFitConfig(psf_mode="core_halo", sigma_psf=0.32, exposure=1 / 3)
+    model, _, _ = _model(config)
+    start = _params(model)
+    full = gauss_newton(model, start.copy(), config)
+    assert full[5] and full[4] > 3  # converged, in more evaluations than the trial's budget
+    p, p_eval, normal, cov, nfev, success, message = gauss_newton(model, start.copy(), config,
+                                                                  budget=3)
+    assert not success and normal is None and cov is None and p_eval is p
+    assert 3 <= nfev <= 3 + MAX_HALVINGS and "Levenberg" not in message
+    rest = gauss_newton(model, p, config)
+    assert rest[5]
+    # both stop within the solver's tolerance of the minimum, a small part of a standard error
+    apart = np.abs(rest[0] - full[0]) / np.sqrt(np.diag(full[3]))
+    assert np.all(apart < 0.1), apart
