@@ -59,8 +59,9 @@ WIDTH_TEST_CHI2 = 4.0
 HALO_TEST_CHI2 = 15.0
 #: The core + halo is tried when the single width's chi-square test gives a p-value below
 #: this: over ~2000 pixel values that test has little power against this one alternative, so a
-#: gate at MISFIT_P_VALUE missed most core + halo PSFs that the refit would have caught; the
-#: refit costs one more fit in 1 of 20 right-model fits, and HALO_TEST_CHI2 still decides.
+#: gate at MISFIT_P_VALUE missed most core + halo PSFs that the refit would have caught. It is
+#: tried in 13 of 102 of the simulator's sequences (Gaussian PSF), at the cost of a trial
+#: (HALO_TRIAL_EVALUATIONS), and HALO_TEST_CHI2 still decides.
 HALO_TRY_P_VALUE = 0.05
 #: The core + halo's first evaluations, after which an attempt that has not lowered the
 #: chi-square by half of HALO_TEST_CHI2 is given up: on the simulator's Gaussian stars the
