@@ -5,7 +5,7 @@ Each sequence is run through the pipeline twice, with both Gaussian widths free
 pooling of :mod:`giirs.psf_calibration` needs is kept: each usable star's widths and their
 covariance, its trajectory (to cut its region again for the profiles), the core + halo's
 shape and the chi-square it saved, and the cube's noise. This is most of a calibration's time
-(two pipeline fits a sequence, ~30 ms) and independent from sequence to sequence, so
+(two pipeline fits a sequence) and independent from sequence to sequence, so
 :func:`fit_files` runs it over files in worker processes; the results come back in file
 order, so a calibration does not depend on the number of workers. Nothing large crosses
 between processes: a worker reads its own file, and a star's region (for the profiles, at
