@@ -110,3 +110,30 @@ def pasted_sequences(n, density, energy, *, sigma_n, seed, prefix):
                             "2017-04-12T04:00:00", seq_id=f"{prefix}_{k:02d}"))
         truth.append((r0 + x_local, c0 + y_local))
     return out, truth
+
+
+def target_y_errors(sequences, truth, configs):
+    """Each named pipeline configuration run on every sequence: the rms error of the first
+    star's y against the truth of :func:`pasted_sequences`, and the stars themselves.
+
+    Parameters
+    ----------
+    sequences, truth
+        As :func:`pasted_sequences` returns them.
+    configs : dict of str to giirs.pipeline.PipelineConfig
+
+    Returns
+    -------
+    rms : dict of str to float
+        Pixels.
+    stars : dict of str to list of giirs.result.StarResult
+        In the order of ``sequences``.
+    """
+    from giirs.pipeline import process
+
+    stars = {name: [process(seq, config).stars[0] for seq in sequences]
+             for name, config in configs.items()}
+    rms = {name: float(np.sqrt(np.mean([(s.fit.y0 - y) ** 2
+                                        for s, (_, y) in zip(found, truth, strict=True)])))
+           for name, found in stars.items()}
+    return rms, stars

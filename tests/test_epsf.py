@@ -11,14 +11,14 @@ import json
 
 import numpy as np
 import pytest
-from psf_render import TIMES, V, pasted_sequences, render_track
+from psf_render import TIMES, V, pasted_sequences, render_track, target_y_errors
 from scipy.interpolate import BSpline
 from scipy.special import ndtr
 
 from giirs import instrument
 from giirs.epsf import HeldPsf, cubic_basis, gaussian_epsf, lattice_basis
 from giirs.fit import LineFit, PsfFitConfig, fit_track_psf
-from giirs.pipeline import PipelineConfig, process
+from giirs.pipeline import PipelineConfig
 from giirs.psf import smeared_pixel_fractions
 from giirs.psf_calibration import PsfCalibration, PsfCalibrationError, build_calibration
 
@@ -157,16 +157,12 @@ def test_a_tilted_ellipse_is_calibrated_without_truth_and_its_y_error_goes(tmp_p
     assert cal.correlation == pytest.approx(RHO, abs=0.01)
     assert (cal.sigma_x, cal.sigma_y) == pytest.approx((SX, SY), abs=3e-3)
     assert cal.smear_px == pytest.approx(SMEAR, rel=0.01)
-    errors = {"axis-aligned": [], "tilted": []}
     untilted = dataclasses.replace(cal, correlation=0.0)
-    for seq, (_, y_true) in zip(seqs, truth, strict=True):
-        for name, c in (("tilted", cal), ("axis-aligned", untilted)):
-            star = process(seq, c.apply()).stars[0]
-            errors[name].append(star.fit.y0 - y_true)
-            if name == "tilted":
-                assert star.extra["psf"]["model"] == "epsf"
-                assert star.extra["misfit"]["flagged"] is False
-    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in errors.items()}
+    rms, stars = target_y_errors(seqs, truth, {"tilted": cal.apply(),
+                                               "axis-aligned": untilted.apply()})
+    for star in stars["tilted"]:
+        assert star.extra["psf"]["model"] == "epsf"
+        assert star.extra["misfit"]["flagged"] is False
     # (seen: 0.0009 against 0.0024 px)
     assert rms["tilted"] < 0.5 * rms["axis-aligned"] and rms["tilted"] < 2e-3, rms
     # the file keeps the tilt and checks it

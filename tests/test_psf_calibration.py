@@ -12,7 +12,7 @@ import json
 
 import numpy as np
 import pytest
-from psf_render import TIMES, V, gaussian, pasted_sequences
+from psf_render import TIMES, V, gaussian, pasted_sequences, target_y_errors
 
 from giirs import instrument
 from giirs.cli import main
@@ -100,21 +100,16 @@ def test_the_y_width_is_the_minimum_of_the_held_fits_summed_chi_square():
 
 def test_the_calibrated_fit_beats_the_per_sequence_estimate_on_y(sequences, calibration):
     seqs, truth = sequences
-    err = {"estimate": [], "calibrated": []}
-    for seq, (x_ref, y_true) in zip(seqs, truth, strict=True):
-        for name, config in (("estimate", PipelineConfig()),
-                             ("calibrated", calibration.apply(PipelineConfig()))):
-            star = process(seq, config).stars[0]
-            err[name].append(star.fit.y0 - y_true)
-            if name == "calibrated":
-                # the calibrated widths held: these stars' data do not ask for another scale
-                assert star.extra["psf"]["mode"] == "fixed"
-                assert star.extra["psf"]["sigma_y"] == pytest.approx(calibration.sigma_y)
-                assert star.extra["misfit"]["flagged"] is False
-                # the x0 at t_ref is the true x there (t_ref the mean frame time)
-                assert star.fit.x0 == pytest.approx(x_ref + V * (star.fit.t_ref - TIMES.mean()),
-                                                    abs=0.02)
-    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in err.items()}
+    rms, stars = target_y_errors(seqs, truth, {
+        "estimate": PipelineConfig(), "calibrated": calibration.apply(PipelineConfig())})
+    for star, (x_ref, _) in zip(stars["calibrated"], truth, strict=True):
+        # the calibrated widths held: these stars' data do not ask for another scale
+        assert star.extra["psf"]["mode"] == "fixed"
+        assert star.extra["psf"]["sigma_y"] == pytest.approx(calibration.sigma_y)
+        assert star.extra["misfit"]["flagged"] is False
+        # the x0 at t_ref is the true x there (t_ref the mean frame time)
+        assert star.fit.x0 == pytest.approx(x_ref + V * (star.fit.t_ref - TIMES.mean()),
+                                            abs=0.02)
     # a circular width cannot fit both axes: its y bias is several times the calibrated error
     assert rms["calibrated"] < 0.5 * rms["estimate"], rms
     assert rms["calibrated"] < 0.01, rms
@@ -219,12 +214,8 @@ def test_a_moffat_is_calibrated_as_core_and_halo_and_its_y_bias_goes():
     cal = build_calibration(seqs)
     assert cal.model == "core_halo"
     assert cal.sigma_x < cal.halo_sigma and 0.1 < cal.halo_weight < 0.6
-    err = {"estimate": [], "calibrated": []}
-    for seq, (_, y_true) in zip(seqs, truth, strict=True):
-        for name, config in (("estimate", PipelineConfig()),
-                             ("calibrated", cal.apply(PipelineConfig()))):
-            err[name].append(process(seq, config).stars[0].fit.y0 - y_true)
-    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in err.items()}
+    rms, _ = target_y_errors(seqs, truth, {"estimate": PipelineConfig(),
+                                           "calibrated": cal.apply(PipelineConfig())})
     assert rms["calibrated"] < 0.4 * rms["estimate"], rms
     doc = cal.to_dict()
     assert doc["model"] == "core_halo" and "halo_weight" in doc["parameters"]

@@ -10,11 +10,11 @@ import json
 
 import numpy as np
 import pytest
-from psf_render import airy, pasted_sequences
+from psf_render import airy, pasted_sequences, target_y_errors
 
 from giirs import instrument
 from giirs.epsf import EffectivePsf, mixture_epsf
-from giirs.pipeline import PipelineConfig, process
+from giirs.pipeline import PipelineConfig
 from giirs.psf_calibration import PsfCalibration, PsfCalibrationError, build_calibration
 from giirs.radial_profile import RADIAL_WIDTHS_PX, start_weights
 
@@ -59,16 +59,12 @@ def test_an_airy_pattern_is_calibrated_as_a_radial_profile_and_its_y_error_goes(
     assert cal.model == "radial", cal.describe()
     assert min(cal.radial_weights) < 0 and sum(cal.radial_weights) == pytest.approx(1.0)
     assert cal.smear_px == pytest.approx(float(instrument.drift_velocity(0.0)) / 3.0, rel=0.01)
-    errors = {"estimate": [], "radial": []}
     seqs, truth = _airy_sequences(8, seed=8)
-    for seq, (_, y_true) in zip(seqs, truth, strict=True):
-        for name, config in (("estimate", PipelineConfig()), ("radial", cal.apply())):
-            star = process(seq, config).stars[0]
-            errors[name].append(star.fit.y0 - y_true)
-            if name == "radial":
-                assert star.extra["psf"]["model"] == "epsf"
-                assert star.extra["misfit"]["flagged"] is False
-    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in errors.items()}
+    rms, stars = target_y_errors(seqs, truth, {"estimate": PipelineConfig(),
+                                               "radial": cal.apply()})
+    for star in stars["radial"]:
+        assert star.extra["psf"]["model"] == "epsf"
+        assert star.extra["misfit"]["flagged"] is False
     # (seen: 0.0018 against 0.0085 px)
     assert rms["radial"] < 0.4 * rms["estimate"] and rms["radial"] < 3e-3, rms
     # the file keeps the profile; a profile that does not sum to one is refused
